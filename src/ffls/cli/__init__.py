@@ -1,0 +1,1 @@
+"""The ``ffls`` command line: a thin layer of argument parsing and progress over the library."""

@@ -1,0 +1,92 @@
+"""``ffls`` — one entry point with subcommands.
+
+Each command group lives in its own module of this package and exposes
+``register(subparsers) -> None``, adding parsers whose ``func`` default is called with the parsed
+arguments and returns an exit code.  This module turns `FflsError` into one line on stderr and an
+exit code: 0 = done, 1 = bad input, 2 = usage; a traceback only with ``--debug``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+from collections.abc import Sequence
+
+from ffls import __version__
+from ffls.errors import FflsError
+
+# Command modules, in the order the pipeline runs.  A module that is absent is skipped, so that
+# the CLI works while parts of the pipeline are still being built.
+COMMAND_MODULES = (
+    "init_cmd",
+    "synth_cmd",
+    "capture_cmd",
+    "response_cmd",
+    "calibrate_cmd",
+    "lights_cmd",
+    "envmap_cmd",
+    "relight_cmd",
+    "report_cmd",
+    "demo_cmd",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="ffls",
+        description="Free-form Light Stage: relight an object shot under a hand-held light.",
+        epilog="Example: ffls synth out/stage --layout handheld 200 && ffls lights out/stage",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"ffls {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--jobs", type=int, default=None, metavar="N",
+                        help="worker processes for per-photo work (default: all cores)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        try:
+            module = importlib.import_module(f"ffls.cli.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"ffls.cli.{name}":
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    if args.jobs is not None and args.jobs < 1:
+        parser.error("--jobs must be at least 1")
+    try:
+        return int(args.func(args) or 0)
+    except FflsError as exc:
+        if args.debug:
+            raise
+        print(f"ffls {args.command}: error: {exc}", file=sys.stderr)
+        return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"ffls {args.command}: interrupted (finished work is cached; rerun to resume)",
+              file=sys.stderr)
+        return 130
+    except MemoryError:
+        if args.debug:
+            raise
+        print(f"ffls {args.command}: error: out of memory", file=sys.stderr)
+        return 1
+
+
+def entry() -> None:  # pragma: no cover - console-script shim
+    sys.exit(main())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    os.environ.setdefault("PYTHONUNBUFFERED", "1")
+    sys.exit(main())
