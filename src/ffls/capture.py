@@ -205,8 +205,13 @@ def _glob(root: Path, pattern: str) -> tuple[Path, ...]:
     return tuple(sorted(files, key=lambda p: natural_key(p.relative_to(root).as_posix())))
 
 
-def validate_manifest(data: dict[str, Any], path: Path) -> None:
-    """Check sections and keys against `SCHEMA`; raise `ManifestError` naming the first problem."""
+def validate_manifest(data: dict[str, Any], path: Path, complete: bool = True) -> None:
+    """Check sections and keys against `SCHEMA`; raise `ManifestError` naming the first problem.
+
+    With ``complete=False`` missing sections and required keys are allowed (a manifest still
+    being filled in, e.g. by ``ffls init`` then ``ffls calibrate-camera``); present keys are
+    still checked.
+    """
     for section, value in data.items():
         if section not in SCHEMA:
             raise ManifestError(f"unknown section [{section}]", path)
@@ -218,6 +223,8 @@ def validate_manifest(data: dict[str, Any], path: Path) -> None:
             spec = SCHEMA[section][key]
             if not spec.check(item):
                 raise ManifestError(f"[{section}] {key} must be {spec.what}, got {item!r}", path)
+    if not complete:
+        return
     for section in REQUIRED_SECTIONS:
         if section not in data:
             raise ManifestError(f"missing section [{section}]", path)
@@ -227,8 +234,11 @@ def validate_manifest(data: dict[str, Any], path: Path) -> None:
                 raise ManifestError(f"missing required key '{key}' in [{section}]", path)
 
 
-def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """Parse and validate an ``ffls.toml`` (or the one in a folder) into a plain dict."""
+def read_manifest(path: str | os.PathLike[str], complete: bool = True) -> dict[str, Any]:
+    """Parse and validate an ``ffls.toml`` (or the one in a folder) into a plain dict.
+
+    ``complete=False``: see `validate_manifest`.
+    """
     p = Path(path)
     if p.is_dir():
         p = p / MANIFEST_NAME
@@ -240,9 +250,9 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, Any]:
         raise ManifestError(f"cannot read ({exc})", p) from None
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
+    except (tomllib.TOMLDecodeError, RecursionError) as exc:  # deep nesting recurses (fuzzed)
         raise ManifestError(f"not valid TOML ({exc})", p) from None
-    validate_manifest(data, p)
+    validate_manifest(data, p, complete)
     return data
 
 
@@ -335,8 +345,12 @@ def format_manifest(data: dict[str, Any], comments: dict[str, str] | None = None
 
 
 def update_manifest_section(path: str | os.PathLike[str], section: str,
-                            values: dict[str, Any]) -> None:
-    """Set keys of one section in an existing ``ffls.toml``, keeping its comments, atomically."""
+                            values: dict[str, Any], complete: bool = True) -> None:
+    """Set keys of one section in an existing ``ffls.toml``, keeping its comments, atomically.
+
+    ``complete=False`` allows the manifest to still lack required keys (see
+    `validate_manifest`).
+    """
     import tomlkit
 
     from ffls.io import write_text_atomic
@@ -355,5 +369,5 @@ def update_manifest_section(path: str | os.PathLike[str], section: str,
     for key, value in values.items():
         doc[section][key] = value
     text = tomlkit.dumps(doc)
-    validate_manifest(tomllib.loads(text), p)
+    validate_manifest(tomllib.loads(text), p, complete)
     write_text_atomic(p, text)

@@ -48,6 +48,8 @@ class DecodedImage:
         the sensor white level for RAW); used to find saturated pixels.
     metadata : dict — EXIF-like facts when known (``exposure_time`` s, ``f_number``, ``iso``,
         ``focal_length_mm``, ``focal_length_35mm``, ``make``, ``model``).
+    saturated : (H, W) bool or None — clipped pixels when the decoder knows them better than
+        "a value at full scale" (RAW: measured on the sensor mosaic); None otherwise.
     """
 
     pixels: NDArray[Any]
@@ -55,6 +57,7 @@ class DecodedImage:
     linear: bool
     white_level: float
     metadata: dict[str, Any] = field(default_factory=dict)
+    saturated: NDArray[np.bool_] | None = None
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -208,14 +211,49 @@ def write_pfm(path: str | os.PathLike[str], rgb: NDArray[Any]) -> None:
 # --------------------------------------------------------------------------------------------
 
 
+# A damaged header may claim any size; refuse before decoding allocates it (found by
+# tests/test_fuzz.py: a two-bit flip in a JPEG's SOF gave a 16393×32780 picture, 3 GB and 13 s).
+# The largest camera sensors have about 150 Mpx.
+MAX_PIXELS = 1 << 28
+
+
+def _declared_size(buf: NDArray[np.uint8]) -> tuple[int, int] | None:
+    """(width, height) a file's header claims, read without decoding; None if unknown."""
+    import re
+    import warnings
+    from io import BytesIO
+
+    from PIL import Image
+
+    head = buf[:4096].tobytes()
+    if head.startswith((b"#?RADIANCE", b"#?RGBE")):
+        m = re.search(rb"\n[-+][YX] (\d+) [-+][YX] (\d+)\s", head)
+        return (int(m.group(2)), int(m.group(1))) if m else None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with Image.open(BytesIO(buf.tobytes())) as im:
+                return im.size
+    except Image.DecompressionBombError:  # raised above ~358 Mpx, beyond MAX_PIXELS
+        return (MAX_PIXELS + 1, 1)
+    except Exception:
+        return None  # let OpenCV judge
+
+
 def _cv2_read(p: Path) -> NDArray[Any]:
     import cv2
 
     buf = np.fromfile(p, dtype=np.uint8)
     if buf.size == 0:
         raise ImageReadError("file is empty", p)
+    size = _declared_size(buf)
+    if size is not None and size[0] * size[1] > MAX_PIXELS:
+        raise ImageReadError("header claims more pixels than any camera has (corrupt?)", p)
     flags = cv2.IMREAD_UNCHANGED | cv2.IMREAD_IGNORE_ORIENTATION
-    img = cv2.imdecode(buf, flags)
+    try:
+        img = cv2.imdecode(buf, flags)
+    except cv2.error:  # OpenCV asserts on impossible header sizes instead of returning None
+        img = None
     if img is None:
         raise ImageReadError("cannot decode image (corrupt, truncated or unsupported)", p)
     if img.ndim == 2:
@@ -295,6 +333,9 @@ def read_exif(path: str | os.PathLike[str]) -> dict[str, Any]:
     names = {
         0x829A: "exposure_time", 0x829D: "f_number", 0x8827: "iso",
         0x920A: "focal_length_mm", 0xA405: "focal_length_35mm",
+        0xA20E: "focal_plane_x_resolution", 0xA20F: "focal_plane_y_resolution",
+        0xA210: "focal_plane_resolution_unit", 0xA002: "exif_image_width",
+        0xA003: "exif_image_height",
     }
     for tag, name in names.items():
         if tag in tags:

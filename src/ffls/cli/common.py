@@ -42,8 +42,18 @@ def progress(args: argparse.Namespace, description: str) -> ProgressCallback:
 def add_subcommand(sub: argparse._SubParsersAction, name: str, help: str, example: str,
                    description: str | None = None) -> argparse.ArgumentParser:
     """Add a subcommand whose ``--help`` ends with a worked example."""
-    return sub.add_parser(
+    p = sub.add_parser(
         name, help=help, description=description or help,
         epilog=f"Example:\n  {example}",
         formatter_class=argparse.RawDescriptionHelpFormatter,
+        conflict_handler="resolve",  # a command may redefine a global option for itself
     )
+    # The global options also work after the command (`ffls lights CAP -q`).  SUPPRESS leaves
+    # a value given before the command in place when the option is not repeated after it.
+    p.add_argument("--debug", action="store_true", default=argparse.SUPPRESS,
+                   help="show tracebacks")
+    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress bars")
+    p.add_argument("--jobs", type=int, default=argparse.SUPPRESS, metavar="N",
+                   help="worker processes for per-photo work (default: all cores)")
+    return p

@@ -58,6 +58,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # OpenCV logs every undecodable photo on stderr itself; ffls says it in one line.
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
@@ -65,6 +67,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.jobs is not None and args.jobs < 1:
         parser.error("--jobs must be at least 1")
+    if not args.debug:
+        import warnings
+
+        def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+            text = " ".join(str(message).split())
+            print(f"ffls {args.command}: warning: {text}", file=sys.stderr)
+
+        warnings.showwarning = one_line
     try:
         return int(args.func(args) or 0)
     except FflsError as exc:
@@ -72,6 +82,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"ffls {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except OSError as exc:  # disk full, permission denied, ... — about a file, so bad input
+        if args.debug:
+            raise
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"ffls {args.command}: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"ffls {args.command}: interrupted (finished work is cached; rerun to resume)",
               file=sys.stderr)
@@ -80,6 +96,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.debug:
             raise
         print(f"ffls {args.command}: error: out of memory", file=sys.stderr)
+        return 1
+    except Exception as exc:  # a bug: still one line, the traceback on request
+        if args.debug:
+            raise
+        text = " ".join(f"{type(exc).__name__}: {exc}".split())
+        print(f"ffls {args.command}: internal error ({text}); please report it — --debug "
+              "shows the traceback", file=sys.stderr)
         return 1
 
 

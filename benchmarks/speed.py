@@ -1,0 +1,126 @@
+"""Relighting speed: the planar sum against a read-only pass over the same bytes.
+
+For N = 200 and 500 photos of 1 MP (random radiance), in one run, medians of several repeats:
+
+* a two-thread read-only pass over the float32 field (``np.max`` over each half in a thread) —
+  the memory-bandwidth floor of anything that reads the field;
+* `ffls.relight.relight_field` with one map on the float32 field in memory (3 sgemv);
+* the same on the float16 cache memory-mapped from disk (blockwise decode, `ffls.field`),
+  after one warm-up run so the page cache holds it (as on any second relight);
+* K = 8 maps in one pass (sgemm) against 8 separate single-map passes;
+* the weights of a 1024×512 map for 500 lights (`ffls.weights.voronoi_weights`).
+
+Targets (issue 4): float32 relight ≤ 1.15× the read pass, float16 ≤ 2× the float32 relight,
+weights ≤ 0.1 s.  Run: ``.venv/bin/python benchmarks/speed.py`` (needs ~10 GB of memory and
+3 GB in a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from ffls import conventions as cv
+from ffls import envmap as em
+from ffls import field as fl
+from ffls import relight as rl
+from ffls import weights as wt
+
+
+def median_time(fn, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def read_pass(pool: ThreadPoolExecutor, data: np.ndarray) -> None:
+    flat = data.reshape(-1)
+    half = flat.size // 2
+    list(pool.map(lambda part: float(np.max(part)), (flat[:half], flat[half:])))
+
+
+def random_field(n: int, npix: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    data = np.empty((3, n, npix), dtype=np.float32)
+    for c in range(3):
+        for i in range(0, n, 50):
+            data[c, i:i + 50] = rng.random((min(50, n - i), npix), dtype=np.float32)
+    return data
+
+
+def float16_cache(data32: np.ndarray, folder: Path) -> np.memmap:
+    """Encode like `ffls.field` (scale 1 fits: values < 1) into a file and memory-map it."""
+    path = folder / "planes.float16"
+    mm = np.memmap(path, dtype=np.float16, mode="w+", shape=data32.shape)
+    for c in range(3):
+        for i in range(0, data32.shape[1], 50):
+            mm[c, i:i + 50] = data32[c, i:i + 50] + np.float32(fl.FLOAT16_OFFSET)
+    mm.flush()
+    del mm
+    return np.memmap(path, dtype=np.float16, mode="r", shape=data32.shape)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--counts", type=int, nargs="+", default=[200, 500])
+    ap.add_argument("--pixels", type=int, default=1_000_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args(argv)
+    pool = ThreadPoolExecutor(2)
+    print(f"relight speed, {args.pixels / 1e6:.1f} MP, median of {args.repeats}")
+    print(f"{'N':>5} {'GB f32':>7} {'read s':>8} {'f32 s':>8} {'f32/read':>9} "
+          f"{'f16 s':>8} {'f16/f32':>8} {'8 maps 1 pass / 8 passes':>25}")
+    rows = []
+    for n in args.counts:
+        data = random_field(n, args.pixels, n)
+        w = np.random.default_rng(1).random((n, 3))
+        field32 = fl.ReflectanceField(data, tuple(map(str, range(n))), 1, args.pixels,
+                                      np.ones(n))
+        t_read = median_time(lambda d=data: read_pass(pool, d), args.repeats)
+        t32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), args.repeats)
+        w8 = np.random.default_rng(2).random((8, n, 3))
+        t8 = median_time(lambda f=field32, w=w8: rl.relight_field(f, w), max(2, args.repeats // 2))
+        with tempfile.TemporaryDirectory() as tmp:
+            mm = float16_cache(data, Path(tmp))
+            field16 = fl.ReflectanceField(mm, field32.images, 1, args.pixels, np.ones(n))
+            rl.relight_field(field16, w)  # warm the page cache
+            t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats)
+            # the two agree (float16 rounding only)
+            a = rl.relight_field(field16, w)
+            b = rl.relight_field(field32, w)
+            err = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
+            del field16, mm
+        row = (n, data.nbytes / 1e9, t_read, t32, t32 / t_read, t16, t16 / t32,
+               t8 / (8 * t32), err)
+        rows.append(row)
+        print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {row[4]:>9.3f} "
+              f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e})")
+        del data, field32
+
+    env = em.procedural_envmap("sun", 1024)
+    rng = np.random.default_rng(3)
+    lights = cv.normalize(rng.normal(size=(500, 3)))
+    lights[:, 2] = np.abs(lights[:, 2])
+    wt.voronoi_weights(lights, env)  # warm-up
+    t_w = median_time(lambda: wt.voronoi_weights(lights, env, "upper"), max(args.repeats, 7))
+    t_wf = median_time(lambda: wt.voronoi_weights(lights, env, "full"), max(args.repeats, 7))
+    t_geo = median_time(lambda: em.layout_geometry("latlong", 512, 1024), 3)
+    print(f"weights, 1024×512 map, 500 lights: upper hemisphere {t_w:.3f} s, full sphere "
+          f"{t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s)")
+    ok = (all(r[4] <= 1.15 for r in rows) and all(r[6] <= 2.0 for r in rows) and t_w <= 0.1)
+    print("targets (f32/read ≤ 1.15, f16/f32 ≤ 2, weights ≤ 0.1 s):", "met" if ok else "NOT met")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

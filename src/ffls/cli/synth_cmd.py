@@ -1,0 +1,106 @@
+"""``ffls synth OUT``: render a virtual capture with known truth (Mitsuba 3)."""
+
+from __future__ import annotations
+
+import argparse
+import re
+
+from ffls.cli import common
+from ffls.errors import UsageError
+
+EXAMPLE = ("ffls synth out/stage --light area --layout handheld 200 --size 320x240 --spp 64 "
+           "--envmap ../shared/data/envmaps/probes/uffizi.hdr")
+
+
+def _size(text: str) -> tuple[int, int]:
+    m = re.fullmatch(r"\s*(\d+)\s*[xX×]\s*(\d+)\s*", text)
+    if not m:
+        raise argparse.ArgumentTypeError(f"expected WxH such as 320x240, got {text!r}")
+    return int(m.group(1)), int(m.group(2))
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from ffls.synth.config import ENCODINGS, VARIANTS
+    from ffls.synth.scene import DEFAULT_FLOOR_ALBEDO, DEFAULT_IRRADIANCE, LIGHT_TYPES
+
+    p = common.add_subcommand(
+        sub, "synth", help="render a virtual light-stage capture with ground truth (Mitsuba 3)",
+        example=EXAMPLE,
+        description=(
+            "Render the virtual Free-form Light Stage (the paper's figure 2: an object and four "
+            "matte white spheres on black velvet) under one light per photo, and write a "
+            "capture folder OUT (ffls.toml + images/) with truth.json: the camera K, the stage "
+            "frame, the sphere centres and every light's direction, position and irradiance. "
+            "Images already rendered with the same parameters are reused."),
+    )
+    p.add_argument("out", metavar="OUT", help="capture folder to write (created if missing)")
+    p.add_argument("--light", choices=LIGHT_TYPES, default="directional",
+                   help="light type: directional, point, or area (a 10 cm square facing the "
+                        "scene) (default: directional)")
+    p.add_argument("--layout", nargs="+", default=["grid"], metavar="NAME [N]",
+                   help="light layout: 'grid' (table 1: θ 0–70° × φ 0–180°, 80 photos), "
+                        "'fibonacci N' (uniform over the hemisphere) or 'handheld N' (a "
+                        "hand-held path, 1.4–2.5 m, elevations 10–80°, with gaps) "
+                        "(default: grid)")
+    p.add_argument("--distance", type=float, default=2.0, metavar="M",
+                   help="point/area light distance in metres for grid and fibonacci "
+                        "(default: 2)")
+    p.add_argument("--irradiance", type=float, default=DEFAULT_IRRADIANCE, metavar="E",
+                   help="irradiance at the scene centre, facing the light, of every photo "
+                        f"(default: {DEFAULT_IRRADIANCE})")
+    p.add_argument("--size", type=_size, default=(320, 240), metavar="WxH",
+                   help="image size in pixels (default: 320x240)")
+    p.add_argument("--spp", type=int, default=64, metavar="N",
+                   help="samples per pixel (default: 64)")
+    p.add_argument("--seed", type=int, default=0, help="capture seed (default: 0)")
+    p.add_argument("--direct-only", action="store_true",
+                   help="no interreflections (path depth 2)")
+    p.add_argument("--floor-albedo", type=float, default=DEFAULT_FLOOR_ALBEDO, metavar="A",
+                   help=f"floor reflectance, black velvet (default: {DEFAULT_FLOOR_ALBEDO})")
+    p.add_argument("--format", choices=ENCODINGS, default="exr", dest="encoding",
+                   help="exr (linear float), png16 (linear 16-bit), png8 or jpg (8-bit sRGB, "
+                        "an LDR camera) (default: exr)")
+    p.add_argument("--envmap", action="append", default=[], metavar="FILE",
+                   help="also render the scene lit by this map's upper hemisphere into "
+                        "OUT/truth/ (lat-long HDR, any layout ffls envmap reads, or "
+                        "procedural:NAME); repeatable")
+    p.add_argument("--envmap-spp", type=int, default=None, metavar="N",
+                   help="samples per pixel of the environment-map truths (default: 4 × --spp)")
+    p.add_argument("--variant", choices=VARIANTS, default="auto",
+                   help="Mitsuba variant; auto uses llvm_ad_rgb when a probe render works "
+                        "(default: auto)")
+    p.set_defaults(func=run)
+
+
+def _layout(values: list[str]) -> tuple[str, int | None]:
+    name = values[0]
+    if name not in ("grid", "fibonacci", "handheld"):
+        raise UsageError(f"--layout must be grid, fibonacci N or handheld N, got {name!r}")
+    if name == "grid":
+        if len(values) != 1:
+            raise UsageError("--layout grid takes no count (it has 80 lights)")
+        return name, None
+    if len(values) != 2 or not values[1].isdigit() or int(values[1]) < 1:
+        raise UsageError(f"--layout {name} needs a positive count, e.g. --layout {name} 40")
+    return name, int(values[1])
+
+
+def run(args: argparse.Namespace) -> int:
+    from ffls.synth import SynthConfig, render_capture
+
+    layout, count = _layout(args.layout)
+    width, height = args.size
+    try:
+        config = SynthConfig(
+            light=args.light, layout=layout, count=count, distance=args.distance,
+            irradiance=args.irradiance, width=width, height=height, spp=args.spp,
+            seed=args.seed, direct_only=args.direct_only, floor_albedo=args.floor_albedo,
+            encoding=args.encoding, envmaps=tuple(args.envmap), envmap_spp=args.envmap_spp,
+            variant=args.variant, threads=args.jobs,
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    out = render_capture(args.out, config, progress=common.progress(args, "synth"))
+    if not args.quiet:
+        print(f"wrote {out} ({len(config.light_layout())} photos, truth.json)")
+    return 0

@@ -1,0 +1,194 @@
+"""The demo: the whole Free-form Light Stage on a virtual capture, in one call.
+
+1. **render** — a virtual capture (`ffls.synth`): about 200 photos of the object and four matte
+   white spheres under the paper's small area light moved along a hand-held path, plus renders of
+   the same scene under the four light maps (ground truth for the relit images);
+2. **lights** — the light direction of every photo estimated from the photos alone
+   (`ffls.spheres`, `ffls.lights`) into ``lights.json``;
+3. **relight** — the capture relit (`ffls.relight`) under the four procedural maps that echo the
+   paper's figure 11 (`ffls.envmap.make_procedural`: ``artificial``, ``ceiling``, ``windows``,
+   ``overcast``) and any maps given, and under ``artificial`` with a random 50-photo subset
+   (figure 9);
+4. **report** — ``report.html`` (`ffls.report`).
+
+Everything is cached in the output folder — rendered photos by `ffls.synth`, per-photo lights by
+`ffls.lights`, the reflectance field by `ffls.field` — so a rerun only redoes what changed.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ffls.errors import FflsError
+
+# stage name, done, total
+StageProgress = Callable[[str, int, int], None]
+
+FIGURE11_MAPS = ("artificial", "ceiling", "windows", "overcast")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What the demo renders and relights.
+
+    Attributes
+    ----------
+    count : int — photos along the hand-held path.
+    width, height : int — photo size in pixels.
+    spp : int — samples per pixel of each photo (the truths get 4 × `spp`).
+    light : str — ``area`` (the paper's 10 cm square), ``point`` or ``directional``.
+    seed : int — the capture's seed (path and noise).
+    envmaps : tuple of str — extra light maps (files, or ``procedural:NAME``).
+    subset : int — photos of the figure-9 comparison.
+    embed : bool — pictures inside ``report.html`` (else in a folder beside it).
+    variant : str — Mitsuba variant (``auto`` probes ``llvm_ad_rgb``).
+    """
+
+    count: int = 200
+    width: int = 320
+    height: int = 240
+    spp: int = 64
+    light: str = "area"
+    seed: int = 0
+    envmaps: tuple[str, ...] = ()
+    subset: int = 50
+    embed: bool = True
+    variant: str = "auto"
+
+
+@dataclass
+class DemoResult:
+    """Where the demo wrote things, and how long each stage took (seconds)."""
+
+    out: Path
+    capture: Path
+    report: Path
+    relit: list[Path] = field(default_factory=list)
+    gallery: Path | None = None
+    timings: list[tuple[str, float]] = field(default_factory=list)
+    accepted: int = 0
+    rejected: int = 0
+
+
+def _stage_progress(progress: StageProgress | None, stage: str):
+    if progress is None:
+        return None
+    return lambda done, total: progress(stage, done, total)
+
+
+def run_demo(out_dir: str | os.PathLike[str], config: DemoConfig = DemoConfig(),
+             jobs: int = 1, progress: StageProgress | None = None) -> DemoResult:
+    """Render, estimate, relight and report, caching everything in `out_dir`.
+
+    Parameters
+    ----------
+    out_dir : path-like — the demo folder (``capture/``, ``envmaps/``, ``relit/``,
+        ``report.html``, ``gallery.png``).
+    config : DemoConfig
+    jobs : int — worker processes / threads for the per-photo stages.
+    progress : callable(stage, done, total), optional.
+
+    Returns
+    -------
+    DemoResult
+
+    Raises
+    ------
+    FflsError
+        A bad extra map, a renderer that cannot run, or a capture in which the spheres cannot
+        be found.
+    """
+    from ffls import io
+    from ffls.capture import load_capture
+    from ffls.envmap import load_envmap, make_procedural
+    from ffls.field import build_field
+    from ffls.lights import estimate_capture_lights, params_for_capture
+    from ffls.lightsfile import format_lights_json, read_lights
+    from ffls.report import RelitResult, build_report, gather_inputs, relit_gallery_picture
+    from ffls.report.relit import relit_results, subset_result, write_relit
+    from ffls.spheres import detect_spheres_for_capture
+    from ffls.synth import SynthConfig, render_capture
+    from ffls.synth.scene import SPHERE_ALBEDO
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    timings: list[tuple[str, float]] = []
+    maps = [f"procedural:{n}" for n in FIGURE11_MAPS] + [str(e) for e in config.envmaps]
+
+    # Extra maps are read first: a bad file should fail before minutes of rendering.
+    t = time.perf_counter()
+    envs = [load_envmap(m) for m in maps]
+    folder = out / "envmaps"
+    for name in FIGURE11_MAPS:  # the maps as files, for `ffls relight --envmap` by hand
+        path = folder / f"{name}.exr"
+        if not path.is_file():
+            io.write_exr(path, make_procedural(name, 512))
+    timings.append(("light maps", time.perf_counter() - t))
+
+    t = time.perf_counter()
+    try:
+        synth = SynthConfig(light=config.light, layout="handheld", count=config.count,
+                            width=config.width, height=config.height, spp=config.spp,
+                            seed=config.seed, envmaps=tuple(maps), variant=config.variant,
+                            threads=jobs)
+    except ValueError as exc:
+        raise FflsError(f"demo settings: {exc}") from None
+    root = render_capture(out / "capture", synth, progress=_stage_progress(progress, "render"))
+    timings.append((f"render {config.count} photos + {len(maps)} truths", time.perf_counter() - t))
+
+    capture = load_capture(root)
+    t = time.perf_counter()
+    # The virtual stage has four spheres (paper §5); saying so keeps the gold ball of the object
+    # from being taken for a fifth.
+    spheres = detect_spheres_for_capture(capture, count=4,
+                                         progress=_stage_progress(progress, "spheres"))
+    # The spheres' albedo is calibration, like their radius: the virtual ones reflect 0.8
+    # (a real capture states it in the manifest when known); ffls.lights assumes 1 otherwise,
+    # which would make every irradiance 20 % low and every relit image 25 % too bright.
+    params = params_for_capture(capture, sphere_albedo=float(SPHERE_ALBEDO))
+    lights = estimate_capture_lights(capture, spheres, params, jobs=jobs,
+                                     progress=_stage_progress(progress, "lights"))
+    text = format_lights_json(lights)
+    try:
+        unchanged = capture.lights_path.read_text(encoding="utf-8") == text
+    except OSError:
+        unchanged = False
+    if not unchanged:
+        io.write_text_atomic(capture.lights_path, text)
+    timings.append(("spheres + light directions", time.perf_counter() - t))
+
+    inputs = gather_inputs(capture)
+    lights = inputs.lights if inputs.lights is not None else read_lights(capture.lights_path)
+    t = time.perf_counter()
+    fld = build_field(capture, jobs=jobs, progress=_stage_progress(progress, "field"))
+    relit = relit_results(capture, lights, envs, inputs.truth, field=fld, jobs=jobs)
+    paths = write_relit(out / "relit", relit)
+    timings.append((f"relight × {len(envs)}", time.perf_counter() - t))
+
+    t = time.perf_counter()
+    inputs.relit = relit
+    used = relit[0].n_photos or 0
+    # Figure 9 compares 50 photos with all; a small test capture compares half with all.
+    n_subset = config.subset if used > config.subset else used // 2
+    if n_subset >= 3:
+        inputs.subset = subset_result(capture, lights, envs[0], relit[0].image, n_subset,
+                                      config.seed, inputs.truth, field=fld)
+    if inputs.subset is not None:
+        write_relit(out / "relit", [RelitResult(
+            f"{relit[0].name}-{n_subset}", envs[0], inputs.subset.subset_image,
+            inputs.subset.truth, n_subset)])
+        timings.append((f"relight with {n_subset} photos", time.perf_counter() - t))
+
+    gallery = out / "gallery.png"
+    io.write_png(gallery, relit_gallery_picture(relit[: len(FIGURE11_MAPS)]))
+    inputs.timings = timings
+    report = build_report(inputs, out / "report.html", embed=config.embed,
+                          title="ffls demo — the Free-form Light Stage on a virtual capture",
+                          progress=_stage_progress(progress, "report"))
+    ok = sum(e.ok for e in lights.entries)
+    return DemoResult(out, root, report, paths, gallery, inputs.timings, ok,
+                      len(lights.entries) - ok)

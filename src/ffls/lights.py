@@ -1,0 +1,1016 @@
+"""The light of every photo from the shading of the diffuse spheres (paper section 5, figure 5).
+
+Per sphere (the paper's steps), equation (2) — Iₚ = ρ I_L (Nₚ · L) — is solved by linear least
+squares on the lit pixels for g = ρ I_L L, then refined by a model of what each pixel really
+records:
+
+    Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Σⱼ wⱼ (1 − Nⱼ · up)/2
+
+with the sum over the sub-pixel rays j of the pixel footprint (`ffls.spheres.Footprint`), an
+optional constant a (ambient light, black level) and an optional floor bounce: a floor of
+albedo κ lit by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, with
+the view factor (1 − N·up)/2 of the plane below (Sillion & Puech, *Radiosity and Global
+Illumination*, the sphere-to-plane form factor).  Its strength follows the light (g · up), so it
+cannot trade places with a tilt of L, which on the lit side alone it would mimic exactly.
+
+All spheres of a photo then share **one** light: its direction d from the scene centre O and its
+inverse distance w ≥ 0 (w = 0: a light at infinity), fitted jointly to every sphere's pixels,
+
+    Iₖₚ = sₖ Σⱼ wⱼ max(0, Nⱼ · v)/|v|³ + aₖ (+ bounce),   v = d + w (O − Pⱼ),
+
+which is the near-light model I = σ max(0, N·(X − P))/|X − P|³ with X = O + d/w, rescaled so
+that it stays finite and smooth down to w = 0.  The fit starts from the paper's figure 5: the
+least-squares intersection of the per-sphere rays (Cₖ, dₖ), or their weighted mean direction
+when the rays are near-parallel.  sₖ = ρ E/π is the irradiance E the light gives at O (normal
+incidence) seen through sphere k, so E = π mean(sₖ)/ρ corrects the hand-held light's changing
+distance (the paper ignored it).
+
+Spheres whose fit is poor (a shadow of the object, an occlusion, saturation) or whose ray
+disagrees with the others are dropped; a photo with too few good spheres is rejected with the
+reason, as is a photo that cannot be read.  Everything here is a pure function of arrays except
+`estimate_photo_light` and `estimate_capture_lights`, which read photos through
+`ffls.radiometry.load_radiance` and keep a per-photo cache.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ffls.conventions import angle_between_deg, normalize
+from ffls.errors import CaptureError, FflsError
+from ffls.lightsfile import (
+    STATUS_OK,
+    STATUS_REJECTED,
+    LightEntry,
+    LightsData,
+    SphereRecord,
+    entry_from_dict,
+)
+from ffls.spheres import (
+    SpherePixels,
+    SpheresResult,
+    detect_spheres_for_capture,
+    footprint_from_name,
+    luminance,
+)
+
+FloatArray = NDArray[np.float64]
+ProgressCallback = Callable[[int, int], None]
+
+# Bump when the estimates change for the same inputs (invalidates the per-photo cache).
+LIGHTS_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LightsParams:
+    """Options of the light estimation (all part of the per-photo cache key).
+
+    Attributes
+    ----------
+    footprint : str — pixel footprint of the sub-ray model: ``box4`` (4 × 4 rays over the
+        pixel square), ``center`` (the paper's one ray per pixel) or ``gauss<σ>x<n>``.
+    min_cos_view : float — pixels whose most grazing sub-ray sees the sphere at cos < this are
+        left out (the rim, where a centre error moves normals most).
+    lit_fraction : float — pixels above this fraction of a sphere's 99th percentile form the
+        lit set of the paper's linear start (eq. 2).
+    ambient : bool — fit a constant term per sphere (ambient light, black level).
+    bounce : bool — model the floor bounce, with κ calibrated once per capture.
+    max_bounce : float — upper bound of κ (a floor albedo).
+    near : bool — fit the light's distance (False: every light is at infinity).
+    near_significance : float — the fitted inverse distance must exceed this many standard
+        errors, else the light is taken as distant (position null).
+    min_spheres : int or None — fewest good spheres for a photo to be accepted (default
+        min(2, number of spheres)).
+    min_lit_pixels : int — fewest lit, unsaturated pixels for a sphere to count.
+    max_disagreement_deg : float — a sphere whose own direction is farther than this from
+        where the others put the light is dropped (object shadow, occlusion).
+    max_relative_rms : float — a sphere whose RMS residual exceeds this fraction of its scale
+        (and three times the median of the others) is dropped.
+    sphere_albedo : float — the spheres' diffuse reflectance ρ, for absolute irradiance.
+    calibrate : bool — refine the sphere centres and κ from the shading of several photos.
+    calibration_photos : int — how many photos (evenly spread) the calibration uses.
+    calibration_rounds : int — alternations of light estimation and centre refinement.
+    """
+
+    footprint: str = "box4"
+    min_cos_view: float = 0.2
+    lit_fraction: float = 0.2
+    ambient: bool = True
+    bounce: bool = True
+    max_bounce: float = 0.5
+    near: bool = True
+    near_significance: float = 4.0
+    min_spheres: int | None = None
+    min_lit_pixels: int = 25
+    max_disagreement_deg: float = 3.0
+    max_relative_rms: float = 0.03
+    sphere_albedo: float = 1.0
+    calibrate: bool = True
+    calibration_photos: int = 24
+    calibration_rounds: int = 2
+
+    def key(self) -> str:
+        """Digest of the parameters (with the code version) for cache keys."""
+        blob = json.dumps({"v": LIGHTS_VERSION, **asdict(self)}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()
+
+
+# --------------------------------------------------------------------------------------------
+# One sphere: equation (2), then the footprint model with ambient and floor bounce
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SphereFit:
+    """The light as one sphere sees it (camera frame, distant-light model).
+
+    Attributes
+    ----------
+    index : int — the sphere.
+    ok : bool; reason : str or None — why it cannot be used.
+    direction : (3,) float — unit vector towards the light, camera frame.
+    scale : float — |g| = ρ E/π at the sphere (radiance units).
+    ambient : float — the fitted constant a.
+    rms : float — RMS residual (radiance units); relative_rms = rms / scale.
+    pixels : int — pixels fitted; lit_pixels : int; saturated_pixels : int.
+    """
+
+    index: int
+    ok: bool
+    reason: str | None = None
+    direction: FloatArray | None = None
+    scale: float = 0.0
+    ambient: float = 0.0
+    rms: float = float("nan")
+    relative_rms: float = float("nan")
+    pixels: int = 0
+    lit_pixels: int = 0
+    saturated_pixels: int = 0
+
+
+def bounce_factor(sp: SpherePixels, up: NDArray) -> FloatArray:
+    """(M,) Σⱼ wⱼ (1 − Nⱼ·up)/2: the view factor of the floor plane from each pixel's footprint."""
+    return np.einsum("ms,s->m", 0.5 * (1.0 - sp.normals @ np.asarray(up, float)), sp.weights)
+
+
+def fit_sphere_light(
+    values: NDArray,
+    saturated: NDArray[np.bool_],
+    sp: SpherePixels,
+    up_camera: NDArray,
+    params: LightsParams = LightsParams(),
+    index: int = 0,
+    bounce: float = 0.0,
+) -> SphereFit:
+    """Fit the light of one sphere: eq. (2), then the footprint model (module docstring).
+
+    Parameters
+    ----------
+    values : (M,) float — linear luminance at the sphere's pixels (``sp.rows, sp.cols``).
+    saturated : (M,) bool — clipped pixels (left out).
+    sp : SpherePixels — the sphere's pixel geometry (camera frame).
+    up_camera : (3,) float — the stage's up axis (z) in camera coordinates.
+    bounce : float — the sphere's calibrated floor-bounce coefficient κ (kept fixed).
+
+    Returns
+    -------
+    SphereFit
+    """
+    from scipy.optimize import least_squares
+
+    y = np.asarray(values, dtype=np.float64)
+    sat = np.asarray(saturated, dtype=bool)
+    good = np.isfinite(y) & ~sat
+    n_sat = int(np.count_nonzero(sat))
+    fit = SphereFit(index=index, ok=False, pixels=int(good.sum()), saturated_pixels=n_sat)
+    if good.sum() < params.min_lit_pixels:
+        fit.reason = "too few usable pixels (saturated or outside the photo)"
+        return fit
+    peak = float(np.percentile(y[good], 99))
+    if not peak > 0:
+        fit.reason = "sphere is dark (shadowed or occluded)"
+        return fit
+    nbar = sp.mean_normals
+    lit = good & (y > params.lit_fraction * peak)
+    fit.lit_pixels = int(lit.sum())
+    if fit.lit_pixels < params.min_lit_pixels:
+        fit.reason = f"only {fit.lit_pixels} lit pixels (shadowed, occluded or saturated)"
+        return fit
+    # Paper eq. (2): linear least squares on the lit pixels (plus a constant, see `ambient`).
+    A = nbar[lit]
+    if params.ambient:
+        A = np.concatenate([A, np.ones((fit.lit_pixels, 1))], axis=1)
+    sol, *_ = np.linalg.lstsq(A, y[lit], rcond=None)
+    g0 = sol[:3]
+    if not np.linalg.norm(g0) > 0:
+        fit.reason = "no shading gradient on the sphere"
+        return fit
+    up = np.asarray(up_camera, dtype=np.float64)
+    kappa = float(bounce) if params.bounce else 0.0
+    Fg = bounce_factor(sp, up)[good]
+    normals = sp.normals[good]
+    w = sp.weights
+    yg = y[good]
+    use_a = params.ambient
+
+    def residual(x: FloatArray) -> FloatArray:
+        g = x[:3]
+        a = x[3] if use_a else 0.0
+        direct = np.maximum(normals @ g, 0.0) @ w
+        return direct + a + kappa * max(float(g @ up), 0.0) * Fg - yg
+
+    def jacobian(x: FloatArray) -> FloatArray:
+        g = x[:3]
+        on = (normals @ g > 0).astype(np.float64)
+        Jg = np.einsum("msk,ms,s->mk", normals, on, w)
+        if kappa and float(g @ up) > 0:
+            Jg = Jg + kappa * Fg[:, None] * up[None]
+        if use_a:
+            return np.concatenate([Jg, np.ones((len(yg), 1))], axis=1)
+        return Jg
+
+    x0 = np.concatenate([g0, sol[3:4]]) if use_a else g0
+    res = least_squares(residual, x0, jac=jacobian, method="lm", xtol=1e-12, ftol=1e-12,
+                        gtol=1e-12, max_nfev=200)
+    g = res.x[:3]
+    s = float(np.linalg.norm(g))
+    if not s > 0:
+        fit.reason = "fit failed"
+        return fit
+    fit.direction = g / s
+    fit.scale = s
+    fit.ambient = float(res.x[3]) if use_a else 0.0
+    fit.rms = float(np.sqrt(np.mean(res.fun**2)))
+    fit.relative_rms = fit.rms / s
+    lit_now = int(np.count_nonzero(nbar[good] @ fit.direction > 0.05))
+    fit.lit_pixels = lit_now
+    if lit_now < params.min_lit_pixels:
+        fit.reason = f"only {lit_now} lit pixels (light nearly behind the sphere)"
+        return fit
+    fit.ok = True
+    return fit
+
+
+# --------------------------------------------------------------------------------------------
+# Figure 5: combine the spheres
+# --------------------------------------------------------------------------------------------
+
+
+def triangulate(centers: NDArray, directions: NDArray, weights: NDArray | None = None,
+                min_conditioning: float = 1e-4) -> FloatArray | None:
+    """Least-squares intersection of the rays Cₖ + t dₖ (paper figure 5).
+
+    Minimises Σ wₖ ‖(I − dₖdₖᵀ)(X − Cₖ)‖².  Returns None when the rays are near-parallel (the
+    smallest eigenvalue of Σ wₖ (I − dₖdₖᵀ) below `min_conditioning` of the largest: a distant
+    light) or when the point lies behind any sphere.
+
+    Parameters
+    ----------
+    centers : (K, 3) float; directions : (K, 3) unit float; weights : (K,) float, optional.
+
+    Returns
+    -------
+    (3,) float or None — the light position, same frame as the inputs.
+    """
+    C = np.asarray(centers, dtype=np.float64)
+    D = normalize(directions)
+    wts = np.ones(len(C)) if weights is None else np.asarray(weights, dtype=np.float64)
+    if len(C) < 2:
+        return None
+    A = np.zeros((3, 3))
+    b = np.zeros(3)
+    for c, d, wk in zip(C, D, wts, strict=True):
+        P = np.eye(3) - np.outer(d, d)
+        A += wk * P
+        b += wk * P @ c
+    ev = np.linalg.eigvalsh(A)
+    if ev[0] < min_conditioning * ev[-1]:
+        return None
+    X = np.linalg.solve(A, b)
+    if np.any(np.einsum("kj,kj->k", X - C, D) <= 0):
+        return None
+    return X
+
+
+def mean_direction(directions: NDArray, weights: NDArray | None = None) -> FloatArray:
+    """Weighted mean of unit directions, renormalised (the distant-light combination)."""
+    D = normalize(directions)
+    wts = np.ones(len(D)) if weights is None else np.asarray(weights, dtype=np.float64)
+    return normalize(np.sum(D * wts[:, None], axis=0))
+
+
+@dataclass
+class JointFit:
+    """The light shared by all spheres (camera frame).
+
+    Attributes
+    ----------
+    direction : (3,) unit — from the scene centre towards the light.
+    inverse_distance : float — w = 1/|X − O| (0: at infinity).
+    inverse_distance_se : float — its standard error (NaN when not fitted).
+    scales, ambients : (K,) — sₖ (= ρE/π at O through sphere k) and aₖ.
+    relative_rms : (K,) — per-sphere RMS residual / sₖ.
+    """
+
+    direction: FloatArray
+    inverse_distance: float
+    inverse_distance_se: float
+    scales: FloatArray
+    ambients: FloatArray
+    relative_rms: FloatArray
+
+    @property
+    def near(self) -> bool:
+        return self.inverse_distance > 0
+
+
+def _tangent_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = normalize(np.cross(d, helper))
+    return e1, np.cross(d, e1)
+
+
+def fit_joint(
+    values: Sequence[NDArray],
+    saturated: Sequence[NDArray],
+    pixels: Sequence[SpherePixels],
+    centers: NDArray,
+    origin: NDArray,
+    up_camera: NDArray,
+    d0: NDArray,
+    w0: float,
+    s0: NDArray,
+    params: LightsParams = LightsParams(),
+    bounces: NDArray | None = None,
+    fit_distance: bool = True,
+) -> JointFit:
+    """One light for all spheres: the near-light model of the module docstring.
+
+    Iₖₚ = sₖ [Σⱼ wⱼ max(0, Nⱼ·v)/|v|³ + κₖ bₖ Fₚ] + aₖ with v = d + w (O − Pⱼ), where
+    bₖ = max(0, vₖ·up)/|vₖ|³ (vₖ at the sphere centre) scales the floor bounce Fₚ.
+
+    Parameters
+    ----------
+    values, saturated, pixels : per sphere, as for `fit_sphere_light`.
+    centers : (K, 3) sphere centres; origin : (3,) scene centre; up_camera : (3,) — camera frame.
+    d0 : (3,) start direction; w0 : start inverse distance; s0 : (K,) start scales.
+    bounces : (K,) calibrated κₖ (default 0).
+    fit_distance : bool — False keeps w = 0 (a light at infinity).
+    """
+    from scipy.optimize import least_squares
+
+    K = len(pixels)
+    up = np.asarray(up_camera, dtype=np.float64)
+    O = np.asarray(origin, dtype=np.float64)
+    kappa = np.zeros(K) if bounces is None or not params.bounce else np.asarray(bounces, float)
+    N_list, OP_list, y_list, F_list, k_list = [], [], [], [], []
+    for k, (y, sat, sp) in enumerate(zip(values, saturated, pixels, strict=True)):
+        good = np.isfinite(y) & ~np.asarray(sat, bool)
+        N_list.append(sp.normals[good])
+        OP_list.append(O[None, None] - sp.points[good])
+        y_list.append(np.asarray(y, np.float64)[good])
+        F_list.append(bounce_factor(sp, up)[good])
+        k_list.append(np.full(int(good.sum()), k))
+    N = np.concatenate(N_list)
+    OP = np.concatenate(OP_list)
+    y = np.concatenate(y_list)
+    F = np.concatenate(F_list)
+    kid = np.concatenate(k_list)
+    C_off = O[None] - np.asarray(centers, float)
+    rows = np.arange(len(y))
+    wts = pixels[0].weights
+    d0 = normalize(d0)
+    e1, e2 = _tangent_basis(d0)
+    use_a = params.ambient
+    n_geo = 3 if fit_distance else 2
+
+    def split(x: FloatArray):
+        w = x[2] if fit_distance else 0.0
+        s = x[n_geo:n_geo + K]
+        a = x[n_geo + K:n_geo + 2 * K] if use_a else np.zeros(K)
+        return x[0], x[1], w, s, a
+
+    def direction(t1: float, t2: float) -> tuple[FloatArray, float]:
+        raw = d0 + t1 * e1 + t2 * e2
+        n = float(np.linalg.norm(raw))
+        return raw / n, n
+
+    def model(x: FloatArray, want_jac: bool):
+        t1, t2, w, s, a = split(x)
+        d, dn = direction(t1, t2)
+        v = d[None, None] + w * OP                       # (M, S, 3)
+        vn2 = np.einsum("msk,msk->ms", v, v)
+        vn = np.sqrt(vn2)
+        nv = np.einsum("msk,msk->ms", N, v)
+        on = nv > 0
+        inv3 = 1.0 / (vn2 * vn)
+        direct = (np.where(on, nv, 0.0) * inv3) @ wts   # (M,)
+        vc = d[None] + w * C_off                         # (K, 3)
+        vcn = np.linalg.norm(vc, axis=-1)
+        vcu = vc @ up
+        bu = kappa * np.maximum(vcu, 0.0) / vcn**3       # (K,)
+        shape = direct + bu[kid] * F
+        pred = s[kid] * shape + a[kid]
+        if not want_jac:
+            return pred, None
+        # d(max(0, N·v)/|v|³)/dv = on · (N/|v|³ − 3 (N·v) v/|v|⁵)
+        coef = np.where(on, 1.0, 0.0) * inv3
+        coef2 = np.where(on, 3.0 * nv * inv3 / vn2, 0.0)
+        dterm_dv = coef[..., None] * N - coef2[..., None] * v            # (M, S, 3)
+        g_v = np.einsum("msk,s->mk", dterm_dv, wts)                      # (M, 3)
+        dbu = (kappa * (vcu > 0))[:, None] * (up[None] / vcn[:, None] ** 3
+                                              - 3.0 * (vcu / vcn**5)[:, None] * vc)  # (K, 3)
+        P_t = (np.eye(3) - np.outer(d, d)) / dn
+        dd_dt = np.stack([P_t @ e1, P_t @ e2], axis=1)                   # (3, 2)
+        sk = s[kid]
+        cols = [sk[:, None] * ((g_v + F[:, None] * dbu[kid]) @ dd_dt)]
+        if fit_distance:
+            g_w = np.einsum("msk,msk,s->m", dterm_dv, OP, wts)
+            g_wb = F * np.einsum("mk,mk->m", dbu[kid], C_off[kid])
+            cols.append((sk * (g_w + g_wb))[:, None])
+        S_cols = np.zeros((len(y), K))
+        S_cols[rows, kid] = shape
+        cols.append(S_cols)
+        if use_a:
+            A_cols = np.zeros((len(y), K))
+            A_cols[rows, kid] = 1.0
+            cols.append(A_cols)
+        return pred, np.concatenate(cols, axis=1)
+
+    x0 = [0.0, 0.0] + ([max(w0, 0.0)] if fit_distance else []) + list(np.maximum(s0, 1e-12))
+    if use_a:
+        x0 += [0.0] * K
+    # The light must stay outside the spheres' region: w |O − P| < 1.
+    w_max = 1.0 / max(1.2 * float(np.max(np.linalg.norm(OP, axis=-1))), 1e-9)
+    if fit_distance:
+        x0[2] = min(x0[2], 0.5 * w_max)
+    # Levenberg–Marquardt (MINPACK, QR) is several times faster here than the bounded
+    # trust-region method with its SVD per step; w is free and checked afterwards.
+    res = least_squares(lambda x: model(x, False)[0] - y, np.array(x0, dtype=np.float64),
+                        jac=lambda x: model(x, True)[1], method="lm", x_scale="jac",
+                        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=100)
+    t1, t2, w, s, a = split(res.x)
+    d, _ = direction(t1, t2)
+    r = res.fun
+    rel = np.array([np.sqrt(np.mean(r[kid == k] ** 2)) / max(s[k], 1e-300) if np.any(kid == k)
+                    else np.nan for k in range(K)])
+    se = float("nan")
+    if fit_distance and not 0.0 <= w <= w_max:
+        # A light behind the scene centre or inside the spheres' region is no near light.
+        return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, 0.0, s,
+                         params, bounces, fit_distance=False)
+    if fit_distance:
+        J = res.jac
+        dof = max(len(y) - len(res.x), 1)
+        sigma2 = float(r @ r) / dof
+        cov = np.linalg.pinv(J.T @ J) * sigma2
+        se = float(np.sqrt(max(cov[2, 2], 0.0)))
+    return JointFit(direction=d, inverse_distance=float(w), inverse_distance_se=se,
+                    scales=np.asarray(s, float), ambients=np.asarray(a, float),
+                    relative_rms=rel)
+
+
+# --------------------------------------------------------------------------------------------
+# One photo
+# --------------------------------------------------------------------------------------------
+
+
+def estimate_light(
+    radiance: NDArray,
+    saturated: NDArray[np.bool_],
+    spheres: SpheresResult,
+    pixels: Sequence[SpherePixels],
+    params: LightsParams = LightsParams(),
+    image: str = "",
+) -> LightEntry:
+    """The light of one photo from its linear radiance (no file access).
+
+    Parameters
+    ----------
+    radiance : (H, W, 3) float — linear; saturated : (H, W) bool.
+    spheres : SpheresResult — geometry and stage frame; pixels : its `SpheresResult.pixels`.
+    image : str — the photo's name for the entry.
+
+    Returns
+    -------
+    LightEntry — ``status`` ``"ok"`` with the direction (stage frame), or ``"rejected"`` with
+    the reason.
+    """
+    stage = spheres.stage
+    K = len(spheres.spheres)
+    min_spheres = params.min_spheres or min(2, K)
+    rad = np.asarray(radiance)
+    if rad.ndim != 3 or rad.shape[:2] != tuple(spheres.shape):
+        return _rejected(image, f"photo is {rad.shape[1]}×{rad.shape[0]} px but the spheres "
+                         f"were found in {spheres.shape[1]}×{spheres.shape[0]} px photos")
+    lum = luminance(rad)
+    sat = np.asarray(saturated, dtype=bool)
+    up = stage.axes_camera[2]
+    values = [lum[sp.rows, sp.cols].astype(np.float64) for sp in pixels]
+    sats = [sat[sp.rows, sp.cols] for sp in pixels]
+    kappa = np.array([s.bounce for s in spheres.spheres])
+    fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k])
+            for k, (v, s, sp) in enumerate(zip(values, sats, pixels, strict=True))]
+    centers = np.array([s.center for s in spheres.spheres])
+    O = stage.origin_camera
+    total_sat = int(sum(f.saturated_pixels for f in fits))
+    # Poor fits: a shadow edge or an occluder leaves structure the model cannot explain.
+    ok = [f.ok for f in fits]
+    rel = np.array([f.relative_rms if f.ok else np.nan for f in fits])
+    for f in fits:
+        if not f.ok:
+            continue
+        others = rel[[i for i in range(K) if ok[i] and i != f.index]]
+        ref = float(np.median(others)) if len(others) else 0.0
+        if f.relative_rms > params.max_relative_rms and f.relative_rms > 3 * ref:
+            f.ok = False
+            f.reason = (f"poor fit (RMS {100 * f.relative_rms:.1f} % of its scale: shadowed or "
+                        "occluded?)")
+    # Figure 5: triangulate, dropping the sphere whose ray disagrees most, one at a time.
+    disagreement = np.full(K, np.nan)
+    while True:
+        idx = [f.index for f in fits if f.ok]
+        if len(idx) < min_spheres or not idx:
+            break
+        D = np.array([fits[i].direction for i in idx])
+        wts = np.array([fits[i].lit_pixels for i in idx], dtype=np.float64)
+        X = triangulate(centers[idx], D, wts) if params.near else None
+        if X is None:
+            consensus = np.repeat(mean_direction(D, wts)[None], len(idx), axis=0)
+        else:
+            consensus = normalize(X[None] - centers[idx])
+        dis = angle_between_deg(D, consensus)
+        disagreement[idx] = dis
+        worst = int(np.argmax(dis))
+        if len(idx) <= 2 or dis[worst] <= params.max_disagreement_deg:
+            if len(idx) == 2 and dis[worst] > params.max_disagreement_deg:
+                # Two spheres that disagree: nothing says which one is right.
+                for i in idx:
+                    fits[i].ok = False
+                    fits[i].reason = (f"disagrees with the other sphere by "
+                                      f"{2 * dis[worst]:.1f}°")
+            break
+        f = fits[idx[worst]]
+        f.ok = False
+        f.reason = (f"its light direction disagrees with the other spheres by {dis[worst]:.1f}° "
+                    "(shadowed or occluded?)")
+    idx = [f.index for f in fits if f.ok]
+    if len(idx) < min_spheres:
+        problems = "; ".join(f"sphere {f.index}: {f.reason}" for f in fits if not f.ok)
+        return _rejected(image, f"only {len(idx)} of {K} spheres usable (need {min_spheres}): "
+                         f"{problems}", per_sphere=_per_sphere(fits, stage, disagreement),
+                         saturated=total_sat)
+    D = np.array([fits[i].direction for i in idx])
+    wts = np.array([fits[i].lit_pixels for i in idx], dtype=np.float64)
+    X = triangulate(centers[idx], D, wts) if params.near and len(idx) >= 2 else None
+    if X is None:
+        d0, w0 = mean_direction(D, wts), 0.0
+    else:
+        d0 = normalize(X - O)
+        w0 = 1.0 / float(np.linalg.norm(X - O))
+    s0 = np.array([fits[i].scale for i in idx])
+
+    def sub(seq: Sequence) -> list:
+        return [seq[i] for i in idx]
+
+    fit_distance = params.near and len(idx) >= 2
+    joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
+                      params, kappa[idx], fit_distance=fit_distance)
+    if fit_distance and not (joint.inverse_distance > params.near_significance
+                             * joint.inverse_distance_se):
+        joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
+                          joint.direction, 0.0, joint.scales, params, kappa[idx],
+                          fit_distance=False)
+    d_cam = joint.direction
+    position = None
+    if joint.inverse_distance > 0:
+        position = O + d_cam / joint.inverse_distance
+    # Irradiance at the scene centre, normal incidence: sₖ = ρE/π for every sphere.
+    irradiance = float(np.pi * np.mean(joint.scales) / params.sphere_albedo)
+    for i in idx:
+        seen = d_cam if position is None else normalize(position - centers[i])
+        disagreement[i] = float(angle_between_deg(fits[i].direction, seen))
+    per_sphere = _per_sphere(fits, stage, disagreement)
+    for j, i in enumerate(idx):
+        per_sphere[i]["joint_relative_rms"] = float(joint.relative_rms[j])
+        per_sphere[i]["joint_scale"] = float(joint.scales[j])
+    return LightEntry(
+        image=image, status=STATUS_OK, reason=None,
+        direction=normalize(stage.directions_to_stage(d_cam)), direction_camera=d_cam,
+        position_camera=position, irradiance=irradiance, per_sphere=per_sphere,
+        extra={
+            "model": "distant" if position is None else "near",
+            "distance": None if position is None else float(1.0 / joint.inverse_distance),
+            "spheres_used": len(idx),
+            "rms_residual": float(np.sqrt(np.mean(np.square(joint.relative_rms)))),
+            "saturated_pixels": total_sat,
+        },
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Calibration: sphere centres and floor bounce from the shading of many photos
+# --------------------------------------------------------------------------------------------
+
+
+def refine_center(
+    sp: SpherePixels,
+    center: NDArray,
+    radius: float,
+    values: NDArray,
+    usable: NDArray[np.bool_],
+    directions: NDArray,
+    inverse_distances: NDArray,
+    up_camera: NDArray,
+    params: LightsParams = LightsParams(),
+    bounce: float = 0.0,
+) -> tuple[FloatArray, float, float]:
+    """Refine one sphere's centre (and its floor-bounce κ) from its shading in J photos.
+
+    The silhouette fixes the centre to a few hundredths of a pixel at best, and a dim rim
+    biases it; but a centre error δ moves every normal by about δ/r (r the radius in pixels),
+    which at r = 20 px and δ = 0.05 px is already 0.15° of light direction.  The shading pins
+    the centre much tighter: with the light of each photo free (its direction from this sphere,
+    at the distance the joint fit found), the centre and κ are fitted to all photos at once,
+    the scale and ambient of each photo eliminated by linear least squares (variable
+    projection), residuals relative to each photo's scale, soft-L1 so that a stray shadow
+    counts little.
+
+    Parameters
+    ----------
+    sp : SpherePixels — the sphere's pixels (their sub-rays are kept, the geometry moves).
+    center : (3,) start centre, camera frame; radius : float.
+    values : (J, M) float — luminance of the sphere's pixels in J photos.
+    usable : (J, M) bool — unsaturated, finite.
+    directions : (J, 3) unit — start light directions seen from this sphere, camera frame.
+    inverse_distances : (J,) — 1/distance of each light from the sphere centre (0: distant).
+    up_camera : (3,); bounce : start κ.
+
+    Returns
+    -------
+    center : (3,) float; bounce : float; relative_rms : float (median over photos).
+    """
+    from scipy.optimize import least_squares
+    from scipy.sparse import lil_matrix
+
+    Y = np.where(usable, values, 0.0).astype(np.float64)
+    Wm = usable.astype(np.float64)
+    J, M = Y.shape
+    up = np.asarray(up_camera, dtype=np.float64)
+    c0 = np.asarray(center, dtype=np.float64)
+    D0 = normalize(directions)
+    E1 = np.empty_like(D0)
+    E2 = np.empty_like(D0)
+    for j in range(J):
+        E1[j], E2[j] = _tangent_basis(D0[j])
+    wR = np.asarray(inverse_distances, dtype=np.float64) * radius
+    wts = sp.weights
+    use_k = params.bounce
+    n_glob = 3 + int(use_k)
+
+    def evaluate(x: FloatArray) -> FloatArray:
+        geo = sp.moved(c0 + radius * x[:3], radius)
+        N = geo.normals                                       # (M, S, 3)
+        F = bounce_factor(geo, up)                            # (M,)
+        kappa = x[3] if use_k else 0.0
+        t = x[n_glob:].reshape(J, 2)
+        D = normalize(D0 + t[:, :1] * E1 + t[:, 1:] * E2)     # (J, 3)
+        nd = np.einsum("msk,jk->jms", N, D)                   # (J, M, S)
+        # Point light at distance 1/w from the centre: v = d − wR N (units of distance).
+        nv = nd - wR[:, None, None]
+        vn2 = 1.0 - 2.0 * wR[:, None, None] * nd + wR[:, None, None] ** 2
+        direct = (np.maximum(nv, 0.0) / (vn2 * np.sqrt(vn2))) @ wts     # (J, M)
+        shape = direct + kappa * np.maximum(D @ up, 0.0)[:, None] * F[None]
+        cols = [shape] + ([np.ones_like(shape)] if params.ambient else [])
+        A = np.stack(cols, axis=-1) * Wm[..., None]                      # (J, M, p)
+        AtA = np.einsum("jmp,jmq->jpq", A, A) + 1e-12 * np.eye(len(cols))[None]
+        Aty = np.einsum("jmp,jm->jp", A, Y)
+        coef = np.linalg.solve(AtA, Aty[..., None])[..., 0]              # (J, p)
+        pred = np.einsum("jmp,jp->jm", A, coef)
+        scale = np.maximum(coef[:, 0], 1e-12)
+        return ((pred - Y * Wm) / scale[:, None]).ravel()
+
+    sparsity = lil_matrix((J * M, n_glob + 2 * J), dtype=np.int8)
+    sparsity[:, :n_glob] = 1
+    for j in range(J):
+        sparsity[j * M:(j + 1) * M, n_glob + 2 * j:n_glob + 2 * j + 2] = 1
+    x0 = np.zeros(n_glob + 2 * J)
+    lo = np.full_like(x0, -np.inf)
+    hi = np.full_like(x0, np.inf)
+    lo[:3], hi[:3] = -0.5, 0.5  # the centre moves by less than half a radius
+    if use_k:
+        x0[3] = min(max(bounce, 0.0), params.max_bounce)
+        lo[3], hi[3] = 0.0, params.max_bounce
+    res = least_squares(evaluate, x0, jac_sparsity=sparsity.tocsr(), bounds=(lo, hi),
+                        method="trf", loss="soft_l1", f_scale=0.02, x_scale="jac",
+                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=60)
+    r = res.fun.reshape(J, M)
+    per_photo = np.sqrt(np.sum(r**2, axis=1) / np.maximum(Wm.sum(axis=1), 1))
+    return (c0 + radius * res.x[:3], float(res.x[3]) if use_k else 0.0,
+            float(np.median(per_photo)))
+
+
+def calibrate_spheres(
+    spheres: SpheresResult,
+    photos: Sequence[tuple[NDArray, NDArray]],
+    params: LightsParams = LightsParams(),
+    progress: ProgressCallback | None = None,
+    stage_origin: NDArray | None = None,
+    stage_up: NDArray | None = None,
+) -> SpheresResult:
+    """Refine every sphere's centre and floor-bounce coefficient from the shading of photos.
+
+    Alternates (``params.calibration_rounds`` times): the light of every photo with the
+    current centres (`estimate_light`), then each sphere's centre and κ with those lights as
+    starting points (`refine_center`, the light directions free per sphere, so that one
+    sphere's error does not pass to the others).  The stage frame is rebuilt from the refined
+    centres.
+
+    Parameters
+    ----------
+    spheres : SpheresResult — from the silhouettes (eq. (1)).
+    photos : sequence of (radiance (H, W, 3), saturated (H, W)) — a spread of photos.
+    stage_origin, stage_up : ``[stage]`` overrides, camera frame.
+
+    Returns
+    -------
+    SpheresResult — with ``calibration`` recording photos used, the shift of each centre
+    (pixels) and the median relative RMS.
+    """
+    from ffls.conventions import rays_to_pixels, stage_frame_from_spheres
+    from ffls.spheres import Sphere
+
+    current = spheres
+    fp = footprint_from_name(params.footprint)
+    K = len(spheres.spheres)
+    shifts = [0.0] * K
+    rms = [float("nan")] * K
+    used = [0] * K
+    steps = params.calibration_rounds * (len(photos) + K)
+    step = 0
+    for _ in range(params.calibration_rounds):
+        pixels = current.pixels(fp, params.min_cos_view)
+        up = current.stage.axes_camera[2]
+        entries = []
+        for rad, sat in photos:
+            entries.append(estimate_light(rad, sat, current, pixels, params))
+            step += 1
+            if progress:
+                progress(step, steps)
+        new_spheres = []
+        for k, (sph, sp) in enumerate(zip(current.spheres, pixels, strict=True)):
+            rows = []
+            for (rad, sat), e in zip(photos, entries, strict=True):
+                if not e.ok or not e.per_sphere[k]["used"]:
+                    continue
+                if e.per_sphere[k]["lit_pixels"] < 0.2 * len(sp):
+                    continue
+                d = np.asarray(e.direction_camera)
+                if e.position_camera is not None:
+                    to_light = np.asarray(e.position_camera) - sph.center
+                    dist = float(np.linalg.norm(to_light))
+                    d, w = to_light / dist, 1.0 / dist
+                else:
+                    w = 0.0
+                lum = luminance(rad)[sp.rows, sp.cols].astype(np.float64)
+                ok = np.isfinite(lum) & ~np.asarray(sat)[sp.rows, sp.cols]
+                rows.append((lum, ok, d, w))
+            step += 1
+            if progress:
+                progress(step, steps)
+            if len(rows) < 3:
+                new_spheres.append(sph)
+                continue
+            Y = np.array([r[0] for r in rows])
+            U = np.array([r[1] for r in rows])
+            Dd = np.array([r[2] for r in rows])
+            Ww = np.array([r[3] for r in rows])
+            c_new, kappa, rel = refine_center(sp, sph.center, sph.radius, Y, U, Dd, Ww, up,
+                                              params, sph.bounce)
+            sil = sph.silhouette_center if sph.silhouette_center is not None else sph.center
+            px = rays_to_pixels(np.stack([c_new, sil]), current.K, current.distortion)
+            shifts[k] = float(np.linalg.norm(px[0] - px[1]))
+            rms[k] = rel
+            used[k] = len(rows)
+            new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
+                                      sph.edge_points, sil, kappa))
+        centers = np.array([s.center for s in new_spheres])
+        stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
+        current = SpheresResult(new_spheres, stage, current.shape, current.K,
+                                current.distortion, current.hinted, {}, current.percentile)
+    current.calibration = {
+        "photos": len(photos), "rounds": params.calibration_rounds,
+        "photos_per_sphere": used, "center_shift_px": shifts, "relative_rms": rms,
+    }
+    return current
+
+
+def _per_sphere(fits: Sequence[SphereFit], stage, disagreement: NDArray) -> list[dict[str, Any]]:
+    out = []
+    for f in fits:
+        row: dict[str, Any] = {
+            "sphere": f.index, "used": bool(f.ok), "reason": f.reason,
+            "direction": None if f.direction is None
+            else [float(x) for x in normalize(stage.directions_to_stage(f.direction))],
+            "scale": float(f.scale), "ambient": float(f.ambient),
+            "relative_rms": None if not np.isfinite(f.relative_rms) else float(f.relative_rms),
+            "pixels": int(f.pixels), "lit_pixels": int(f.lit_pixels),
+            "saturated_pixels": int(f.saturated_pixels),
+            "disagreement_deg": None if not np.isfinite(disagreement[f.index])
+            else float(disagreement[f.index]),
+        }
+        out.append(row)
+    return out
+
+
+def _rejected(image: str, reason: str, per_sphere: list | None = None,
+              saturated: int | None = None) -> LightEntry:
+    extra = {} if saturated is None else {"saturated_pixels": saturated}
+    return LightEntry(image=image, status=STATUS_REJECTED, reason=reason,
+                      per_sphere=per_sphere or [], extra=extra)
+
+
+def estimate_photo_light(
+    image_path: str | os.PathLike[str],
+    capture,
+    spheres: SpheresResult,
+    params: LightsParams | None = None,
+    pixels: Sequence[SpherePixels] | None = None,
+    name: str | None = None,
+) -> LightEntry:
+    """Read one photo (through `ffls.radiometry.load_radiance`) and estimate its light.
+
+    Usable live, photo by photo (the tethered capture).  A photo that cannot be read is
+    returned as a rejected entry with the reason — never an exception.
+
+    Parameters
+    ----------
+    image_path : the photo in which the spheres are seen.
+    capture : ffls.capture.Capture — for the response curve and names.
+    spheres : SpheresResult — from `detect_spheres_for_capture`.
+    pixels : the spheres' pixels (computed when omitted).
+    name : the entry's image name (default: `image_path` relative to the capture root).
+    """
+    from ffls.radiometry import load_radiance
+
+    params = params or params_for_capture(capture)
+    path = Path(image_path)
+    name = name if name is not None else capture.relative_name(path)
+    if pixels is None:
+        pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
+    try:
+        linear = load_radiance(path, capture.camera.response)
+    except FflsError as exc:
+        return _rejected(name, f"cannot read the photo ({getattr(exc, 'problem', exc)})")
+    except (OSError, ValueError) as exc:
+        return _rejected(name, f"cannot read the photo ({exc})")
+    rad = linear.radiance
+    if not np.all(np.isfinite(rad)):
+        rad = np.where(np.isfinite(rad), rad, np.nan).astype(np.float32)
+    try:
+        return estimate_light(rad, linear.saturated, spheres, pixels, params, image=name)
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        return _rejected(name, f"light estimation failed ({exc})")
+
+
+def params_for_capture(capture, **overrides: Any) -> LightsParams:
+    """Default `LightsParams` for a capture (its sphere albedo when the manifest gives one)."""
+    albedo = getattr(capture.spheres, "albedo", None)
+    base = {} if albedo is None else {"sphere_albedo": float(albedo)}
+    base.update(overrides)
+    return LightsParams(**base)
+
+
+# --------------------------------------------------------------------------------------------
+# A whole capture: parallel, cached, resumable
+# --------------------------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(capture, spheres_dict: dict, params: LightsParams) -> None:
+    from threadpoolctl import threadpool_limits
+
+    _WORKER["limits"] = threadpool_limits(1)
+    spheres = SpheresResult.from_dict(spheres_dict)
+    _WORKER.update(capture=capture, spheres=spheres, params=params,
+                   pixels=spheres.pixels(footprint_from_name(params.footprint),
+                                         params.min_cos_view))
+
+
+def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
+    i, sphere_photo, name = task
+    entry = estimate_photo_light(sphere_photo, _WORKER["capture"], _WORKER["spheres"],
+                                 _WORKER["params"], _WORKER["pixels"], name=name)
+    return i, entry.to_dict()
+
+
+def photo_cache_key(capture, object_photo: Path, sphere_photo: Path, spheres: SpheresResult,
+                    params: LightsParams) -> str:
+    """Cache key of one photo's result: its name, size and mtime, the spheres and parameters."""
+    h = hashlib.sha256()
+    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|{capture.camera.response}|".encode())
+    for p in (object_photo, sphere_photo):
+        try:
+            st = Path(p).stat()
+            h.update(f"{capture.relative_name(Path(p))}:{st.st_size}:{st.st_mtime_ns}|".encode())
+        except OSError:
+            h.update(f"{p}:missing|".encode())
+    return h.hexdigest()[:32]
+
+
+def estimate_capture_lights(
+    capture,
+    spheres: SpheresResult | None = None,
+    params: LightsParams | None = None,
+    jobs: int = 1,
+    progress: ProgressCallback | None = None,
+    use_cache: bool = True,
+) -> LightsData:
+    """The light of every photo of a capture, in parallel, cached per photo.
+
+    Each photo's result is written atomically to ``.ffls-cache/lights/photos/<key>.json`` as
+    soon as it is done; a rerun reuses every cached result, so an interrupted run resumes and
+    gives the same (byte-identical) ``lights.json``.
+
+    Parameters
+    ----------
+    capture : ffls.capture.Capture
+    spheres : SpheresResult, optional — default `detect_spheres_for_capture`.
+    jobs : int — worker processes.
+    progress : callable(done, total), optional.
+
+    Returns
+    -------
+    LightsData — one entry per photo of ``[images] glob`` (named by the object camera's photo).
+    """
+    from threadpoolctl import threadpool_limits
+
+    from ffls.io import write_json_atomic
+
+    params = params or params_for_capture(capture)
+    spheres = spheres or detect_spheres_for_capture(capture)
+    photos = list(capture.images)
+    sphere_photos = list(capture.photos_for_spheres)
+    if len(sphere_photos) != len(photos):
+        raise CaptureError(f"{len(sphere_photos)} sphere photos for {len(photos)} photos")
+    names = [capture.relative_name(p) for p in photos]
+    cache_dir = capture.cache_dir / "lights" / "photos"
+    results: dict[int, dict] = {}
+    keys = [photo_cache_key(capture, p, q, spheres, params)
+            for p, q in zip(photos, sphere_photos, strict=True)]
+    if use_cache:
+        for i, key in enumerate(keys):
+            f = cache_dir / f"{key}.json"
+            if f.is_file():
+                try:
+                    results[i] = json.loads(f.read_text(encoding="utf-8"))
+                except (OSError, ValueError):
+                    pass
+    todo = [i for i in range(len(photos)) if i not in results]
+    total = len(photos)
+    if progress:
+        progress(len(results), total)
+
+    def done(i: int, entry: dict) -> None:
+        if capture.sphere_images is not None:
+            entry.setdefault("sphere_image", capture.relative_name(sphere_photos[i]))
+        results[i] = json.loads(json.dumps(entry))
+        if use_cache:
+            write_json_atomic(cache_dir / f"{keys[i]}.json", results[i])
+        if progress:
+            progress(len(results), total)
+
+    tasks = [(i, str(sphere_photos[i]), names[i]) for i in todo]
+    if jobs <= 1 or len(tasks) <= 1:
+        with threadpool_limits(1):
+            pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
+            for i, photo, name in tasks:
+                entry = estimate_photo_light(photo, capture, spheres, params, pixels, name=name)
+                done(i, entry.to_dict())
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
+                                 initargs=(capture, spheres.to_dict(), params)) as pool:
+            futures = [pool.submit(_worker_run, t) for t in tasks]
+            for fut in as_completed(futures):
+                i, entry = fut.result()
+                done(i, entry)
+    entries = [entry_from_dict(results[i], spheres.stage, where=f"photo {i}")
+               for i in range(total)]
+    records = [SphereRecord(s.center, s.radius, s.edge_residual_px,
+                            {"circle_px": [float(x) for x in s.circle_px],
+                             "edge_points": s.edge_points})
+               for s in spheres.spheres]
+    return LightsData(stage=spheres.stage, entries=entries, spheres=records,
+                      extra={"parameters": asdict(params)})

@@ -1,0 +1,933 @@
+"""The diffuse spheres: detection, silhouette edges, centres by equation (1), per-pixel normals.
+
+Masselus et al. 2002, section 5: a matte singles out each sphere, edge detection finds its
+silhouette, the silhouette rays sᵢ give the centre C by minimising equation (1),
+
+    ‖C‖² − R² − (sᵢ · C)² = 0,
+
+with the known radius R, and every sphere pixel's ray intersected with the sphere gives its point
+P and normal Nₚ = (P − C)/R.  ffls adds what the paper leaves to the reader:
+
+* **detection** on a per-pixel high percentile over the photos (every visible side of a sphere
+  is lit in some photo), OpenCV Hough circles for candidates, scored by how sphere-like their
+  disc is and kept when their sizes agree (`[spheres] circles` hints override);
+* **sub-pixel edges**: half-level crossings along radial profiles of the percentile image,
+  between the local levels inside and outside the outline (so that a dim rim still yields an
+  unbiased edge), refined about the projected outline of the fitted sphere;
+* **centre fit** of eq. (1) in its angular form (every silhouette ray makes the angle
+  asin(R/‖C‖) with C — the same zero set, with residuals in pixels), robust
+  (`scipy.optimize.least_squares`, soft-L1 loss), rays through `conventions.pixels_to_rays` so
+  lens distortion is undone;
+* **pixel footprints**: each pixel's normal is sampled by sub-pixel rays (`Footprint`), so that
+  the shading model can average over the pixel as the sensor does.
+
+All geometry is in the camera frame (x right, y down, z forward), lengths in capture units.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ffls.conventions import (
+    StageFrame,
+    normalize,
+    pixels_to_rays,
+    rays_to_pixels,
+    stage_frame_from_spheres,
+)
+from ffls.errors import CaptureError, FflsError
+
+FloatArray = NDArray[np.float64]
+ProgressCallback = Callable[[int, int], None]
+
+# Rec. 709 luminance weights: the spheres are white, so one channel-weighted value per pixel
+# carries the shading with less noise than any single channel.
+LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+SPHERES_VERSION = 1
+
+
+def luminance(radiance: NDArray) -> NDArray[np.float32]:
+    """(H, W, 3) linear RGB → (H, W) float32 Rec. 709 luminance."""
+    return np.asarray(radiance, dtype=np.float32) @ LUMA
+
+
+# --------------------------------------------------------------------------------------------
+# Pixel footprints
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Footprint:
+    """Where a pixel's value comes from: sub-pixel offsets and their weights.
+
+    Attributes
+    ----------
+    offsets : (S, 2) float — (du, dv) in pixels from the pixel centre.
+    weights : (S,) float — sum to 1.
+    name : str — e.g. ``"box4"``, for cache keys and reports.
+    """
+
+    offsets: FloatArray
+    weights: FloatArray
+    name: str
+
+    @property
+    def reach(self) -> float:
+        """Largest distance (pixels) of a sub-ray from the pixel centre."""
+        return float(np.max(np.abs(self.offsets))) if len(self.offsets) else 0.0
+
+
+def box_footprint(n: int = 4) -> Footprint:
+    """n × n sub-rays on a regular grid over the pixel square (a box-filtered sensor pixel)."""
+    g = (np.arange(n) + 0.5) / n - 0.5
+    du, dv = np.meshgrid(g, g, indexing="xy")
+    offsets = np.stack([du.ravel(), dv.ravel()], axis=-1)
+    return Footprint(offsets, np.full(n * n, 1.0 / (n * n)), f"box{n}")
+
+
+def gaussian_footprint(sigma: float = 0.5, n: int = 6, radius: float | None = None) -> Footprint:
+    """n × n sub-rays over ±radius (default 2σ) weighted by a Gaussian of std σ pixels.
+
+    Matches a renderer's Gaussian reconstruction filter (Mitsuba's default has σ = 0.5 px).
+    """
+    radius = 2.0 * sigma if radius is None else radius
+    g = ((np.arange(n) + 0.5) / n - 0.5) * 2.0 * radius
+    du, dv = np.meshgrid(g, g, indexing="xy")
+    offsets = np.stack([du.ravel(), dv.ravel()], axis=-1)
+    w = np.exp(-0.5 * np.sum(offsets**2, axis=1) / sigma**2)
+    return Footprint(offsets, w / w.sum(), f"gauss{sigma:g}x{n}")
+
+
+def footprint_from_name(name: str) -> Footprint:
+    """``"box4"``, ``"center"`` (one ray) or ``"gauss0.5x6"`` → `Footprint`."""
+    try:
+        if name == "center":
+            return Footprint(np.zeros((1, 2)), np.ones(1), "center")
+        if name.startswith("box"):
+            return box_footprint(int(name[3:]))
+        if name.startswith("gauss"):
+            sigma, n = name[5:].split("x")
+            return gaussian_footprint(float(sigma), int(n))
+    except ValueError:
+        pass
+    raise ValueError(f"unknown pixel footprint {name!r} (use box4, center or gauss0.5x6)")
+
+
+# --------------------------------------------------------------------------------------------
+# Ray–sphere geometry
+# --------------------------------------------------------------------------------------------
+
+
+def intersect_sphere(
+    rays: ArrayLike, center: ArrayLike, radius: float
+) -> tuple[FloatArray, NDArray[np.bool_]]:
+    """Nearest intersections of camera rays (from the origin) with a sphere.
+
+    Parameters
+    ----------
+    rays : (..., 3) array_like — unit ray directions, camera frame.
+    center : (3,) array_like — sphere centre, camera frame.
+    radius : float
+
+    Returns
+    -------
+    t : (...) float — distance along the ray (NaN where the ray misses).
+    hit : (...) bool
+    """
+    s = np.asarray(rays, dtype=np.float64)
+    c = np.asarray(center, dtype=np.float64)
+    b = s @ c
+    disc = b * b - (c @ c - radius * radius)
+    hit = disc >= 0
+    t = np.where(hit, b - np.sqrt(np.where(hit, disc, 0.0)), np.nan)
+    return t, hit
+
+
+def silhouette_outline(
+    center: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None = None,
+    n: int = 360,
+) -> FloatArray:
+    """(n, 2) pixel coordinates of the sphere's outline (the tangent cone's image).
+
+    The tangent rays make the angle α = asin(R/‖C‖) with Ĉ (eq. (1) holds on each).
+    """
+    c = np.asarray(center, dtype=np.float64)
+    dist = float(np.linalg.norm(c))
+    if dist <= radius:
+        raise ValueError("the camera is inside the sphere")
+    axis = c / dist
+    alpha = np.arcsin(radius / dist)
+    e1 = normalize(np.cross(axis, [0.0, 1.0, 0.0]) if abs(axis[1]) < 0.9
+                   else np.cross(axis, [1.0, 0.0, 0.0]))
+    e2 = np.cross(axis, e1)
+    ang = np.linspace(0.0, 2.0 * np.pi, n, endpoint=False)
+    rays = (np.cos(alpha) * axis[None] + np.sin(alpha) * (np.cos(ang)[:, None] * e1
+                                                           + np.sin(ang)[:, None] * e2))
+    return rays_to_pixels(rays, K, distortion)
+
+
+def outline_circle(center: ArrayLike, radius: float, K: ArrayLike,
+                   distortion: ArrayLike | None = None) -> tuple[float, float, float]:
+    """(u, v, r) of the circle that best matches the projected outline (pixels)."""
+    pts = silhouette_outline(center, radius, K, distortion, n=180)
+    uv = pts.mean(axis=0)
+    r = float(np.mean(np.linalg.norm(pts - uv, axis=1)))
+    return float(uv[0]), float(uv[1]), r
+
+
+# --------------------------------------------------------------------------------------------
+# The percentile image
+# --------------------------------------------------------------------------------------------
+
+
+class TopK:
+    """Running k-th largest value per pixel over a stream of images (O(k) images of memory).
+
+    The k-th largest of n photos is the (1 − k/n) percentile: every side of a sphere lit by
+    some photo shows, while a single glint or hot pixel (k ≥ 2) does not.
+    """
+
+    def __init__(self, k: int = 2) -> None:
+        self.k = max(1, int(k))
+        self._top: NDArray[np.float32] | None = None
+        self.count = 0
+
+    def add(self, image: NDArray) -> None:
+        x = np.asarray(image, dtype=np.float32)[None]
+        if self._top is None:
+            self._top = np.full((self.k,) + x.shape[1:], -np.inf, dtype=np.float32)
+        elif self._top.shape[1:] != x.shape[1:]:
+            raise ValueError(f"image size {x.shape[1:]} differs from {self._top.shape[1:]}")
+        stack = np.concatenate([self._top, x])
+        stack.sort(axis=0)
+        self._top = stack[1:]
+        self.count += 1
+
+    def result(self) -> NDArray[np.float32]:
+        """(H, W) the k-th largest value seen (the largest when fewer than k images)."""
+        if self._top is None:
+            raise ValueError("no images")
+        k = min(self.k, self.count)
+        return np.ascontiguousarray(self._top[self.k - k])
+
+
+# --------------------------------------------------------------------------------------------
+# Detection: Hough candidates, scored
+# --------------------------------------------------------------------------------------------
+
+
+def _to_uint8(image: NDArray) -> NDArray[np.uint8]:
+    img = np.nan_to_num(np.asarray(image, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    hi = np.percentile(img, 99.7)
+    if not hi > 0:
+        hi = img.max() if img.max() > 0 else 1.0
+    # A gamma of 1/2.2 lifts the dim side of the spheres above the Canny thresholds.
+    return np.round(np.clip(img / hi, 0.0, 1.0) ** (1 / 2.2) * 255).astype(np.uint8)
+
+
+def circle_score(image: NDArray, circle: Sequence[float]) -> dict[str, float]:
+    """How much a circle looks like a white sphere in the percentile image.
+
+    Returns a dict with ``contrast`` (inside vs. the ring just outside, relative to inside),
+    ``fill`` (share of the inner disc above a third of its median) and ``score`` (their product
+    times the edge support around the circumference).
+    """
+    u, v, r = (float(x) for x in circle)
+    h, w = image.shape
+    y0, y1 = max(0, int(v - 1.6 * r) - 2), min(h, int(v + 1.6 * r) + 3)
+    x0, x1 = max(0, int(u - 1.6 * r) - 2), min(w, int(u + 1.6 * r) + 3)
+    jj, ii = np.mgrid[y0:y1, x0:x1]
+    d = np.hypot(ii - u, jj - v)
+    sub = np.asarray(image[y0:y1, x0:x1], dtype=np.float64)
+    inner = sub[d < 0.75 * r]
+    ring = sub[(d > r + 1.5) & (d < 1.35 * r + 2)]
+    if inner.size < 5 or ring.size < 5:
+        return {"contrast": 0.0, "fill": 0.0, "support": 0.0, "score": 0.0}
+    med = float(np.median(inner))
+    if not med > 0:
+        return {"contrast": 0.0, "fill": 0.0, "support": 0.0, "score": 0.0}
+    contrast = float(np.clip((med - np.median(ring)) / med, 0.0, 1.0))
+    fill = float(np.mean(inner > med / 3))
+    # Edge support: share of directions whose profile steps down across the circle.
+    ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
+    pin = _sample(image, u + 0.8 * r * np.cos(ang), v + 0.8 * r * np.sin(ang))
+    pout = _sample(image, u + (r + 2.5) * np.cos(ang), v + (r + 2.5) * np.sin(ang))
+    support = float(np.mean(pin - pout > 0.1 * med))
+    return {"contrast": contrast, "fill": fill, "support": support,
+            "score": contrast * fill * support}
+
+
+def find_circles(
+    image: NDArray,
+    min_radius: float = 5.0,
+    max_radius: float | None = None,
+    count: int | None = None,
+    min_score: float = 0.35,
+) -> list[tuple[float, float, float]]:
+    """Candidate sphere circles (u, v, r) in pixels in a percentile image, best first.
+
+    Hough circles (OpenCV, gradient and gradient-ALT methods, several accumulator scales) give
+    candidates; each is scored by `circle_score`; overlapping candidates keep the best; the
+    survivors must agree in size (radii within a factor 2 of the best candidates' median),
+    since the spheres share one radius and stand at similar distances.
+
+    Parameters
+    ----------
+    image : (H, W) float — the percentile luminance image.
+    count : int, optional — keep at most this many (the best).
+    """
+    import cv2
+
+    h, w = image.shape
+    max_radius = max_radius or 0.5 * min(h, w)
+    img8 = _to_uint8(image)
+    blurred = cv2.GaussianBlur(img8, (0, 0), 1.0)
+    cands: list[tuple[float, float, float]] = []
+    attempts = [
+        (cv2.HOUGH_GRADIENT_ALT, 1.0, 150.0, 0.75),
+        (cv2.HOUGH_GRADIENT_ALT, 1.5, 100.0, 0.6),
+        (cv2.HOUGH_GRADIENT, 1.0, 100.0, 15.0),
+        (cv2.HOUGH_GRADIENT, 2.0, 60.0, 12.0),
+    ]
+    for method, dp, p1, p2 in attempts:
+        found = cv2.HoughCircles(blurred, method, dp=dp, minDist=max(2.0 * min_radius, 4.0),
+                                 param1=p1, param2=p2, minRadius=int(min_radius),
+                                 maxRadius=int(np.ceil(max_radius)))
+        if found is not None:
+            cands.extend((float(c[0]), float(c[1]), float(c[2])) for c in found.reshape(-1, 3))
+    if not cands:
+        return []
+    refined = []
+    for c in cands:
+        rc = refine_circle(image, c)
+        if rc is not None:
+            refined.append(rc)
+    scored = [(circle_score(image, c)["score"], c) for c in refined]
+    scored = [(s, c) for s, c in scored if s >= min_score]
+    scored.sort(key=lambda sc: -sc[0])
+    kept: list[tuple[float, tuple[float, float, float]]] = []
+    for s, c in scored:
+        if all(np.hypot(c[0] - k[0], c[1] - k[1]) > 0.8 * (c[2] + k[2]) for _, k in kept):
+            kept.append((s, c))
+    if not kept:
+        return []
+    ref = float(np.median([c[2] for _, c in kept[: max(1, min(len(kept), count or 4))]]))
+    kept = [(s, c) for s, c in kept if 0.5 * ref <= c[2] <= 2.0 * ref]
+    circles = [c for _, c in kept]
+    return circles[:count] if count else circles
+
+
+def refine_circle(image: NDArray, circle: Sequence[float],
+                  iterations: int = 3) -> tuple[float, float, float] | None:
+    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit)."""
+    u, v, r = (float(x) for x in circle)
+    for _ in range(iterations):
+        pts, _ = radial_edges(image, (u, v, r))
+        if len(pts) < 12:
+            return None
+        u, v, r = _fit_circle(pts)
+        if not (np.isfinite(r) and r > 1.0):
+            return None
+    return u, v, r
+
+
+def _fit_circle(pts: FloatArray) -> tuple[float, float, float]:
+    """Kåsa algebraic circle fit: x² + y² + D x + E y + F = 0 by linear least squares."""
+    x, y = pts[:, 0], pts[:, 1]
+    A = np.stack([x, y, np.ones_like(x)], axis=1)
+    b = -(x * x + y * y)
+    (D, E, F), *_ = np.linalg.lstsq(A, b, rcond=None)
+    u, v = -D / 2, -E / 2
+    return float(u), float(v), float(np.sqrt(max(u * u + v * v - F, 0.0)))
+
+
+# --------------------------------------------------------------------------------------------
+# Sub-pixel silhouette edges
+# --------------------------------------------------------------------------------------------
+
+
+def _sample(image: NDArray, x: ArrayLike, y: ArrayLike) -> FloatArray:
+    """Bilinear samples of `image` at (x, y) pixel coordinates (edge-clamped)."""
+    from scipy.ndimage import map_coordinates
+
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+    return map_coordinates(np.asarray(image, dtype=np.float64), [y.ravel(), x.ravel()],
+                           order=1, mode="nearest").reshape(x.shape)
+
+
+def radial_edges(
+    image: NDArray,
+    circle: Sequence[float],
+    center_px: Sequence[float] | None = None,
+    outline: FloatArray | None = None,
+    half_width: float = 3.5,
+    step: float = 0.125,
+    min_contrast: float = 0.3,
+    max_rim_falloff: float = 0.1,
+) -> tuple[FloatArray, FloatArray]:
+    """Sub-pixel silhouette points along radial profiles.
+
+    Each profile runs through the outline from the inside to the outside; the edge is where it
+    crosses the level halfway between the local inside level (median of the samples 2–3.5 px in)
+    and the local outside level (2–3.5 px out).  For a blurred or anti-aliased step this
+    half-level point is the edge itself, whatever the brightness on either side — so the dim
+    side of a sphere gives edges as unbiased as the bright side, only noisier.
+
+    Parameters
+    ----------
+    image : (H, W) float — linear percentile image.
+    circle : (u, v, r) — the outline's approximate circle (pixels).
+    center_px : (u, v), optional — the point profiles radiate from (default the circle centre).
+    outline : (M, 2) float, optional — points of the expected outline, one profile through
+        each (default: 4 profiles per pixel of circumference on the circle).
+    min_contrast : float — profiles whose step is below this fraction of the brightest
+        profile's are dropped (hidden or unlit parts of the rim).
+    max_rim_falloff : float — profiles whose inside darkens towards the rim by more than this
+        fraction per pixel are dropped: there the terminator meets the rim (the side never lit
+        by a light above the floor), the edge profile is not a step, and its half-level point
+        lies inside the true outline.
+
+    Returns
+    -------
+    points : (P, 2) float — (u, v) edge points.
+    contrast : (P,) float — |inside − outside| level of each.
+    """
+    u, v, r = (float(x) for x in circle)
+    cu, cv = (u, v) if center_px is None else (float(center_px[0]), float(center_px[1]))
+    if outline is None:
+        n = max(48, int(8 * np.pi * r))
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        outline = np.stack([u + r * np.cos(ang), v + r * np.sin(ang)], axis=-1)
+    dirs = outline - np.array([cu, cv])
+    rad = np.linalg.norm(dirs, axis=1)
+    dirs = dirs / np.maximum(rad, 1e-9)[:, None]
+    t = np.arange(-half_width, half_width + step / 2, step)
+    xs = outline[:, 0:1] + dirs[:, 0:1] * t[None]
+    ys = outline[:, 1:2] + dirs[:, 1:2] * t[None]
+    h, w = image.shape
+    inside_img = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    prof = _sample(image, xs, ys)
+    # Local levels as straight lines fitted inside (2–3.5 px in) and outside (2–3.5 px out),
+    # extrapolated to the edge: near the rim the shading still changes (a dim rim under a
+    # brighter interior), and a flat inside level would pull the half-level point inwards.
+    inner = t <= -2.0
+    outer = t >= 2.0
+    lin = _line_fit(t[inner], prof[:, inner])
+    lout = _line_fit(t[outer], prof[:, outer])
+    level_t = 0.5 * ((lin[0] + lout[0])[:, None] + (lin[1] + lout[1])[:, None] * t[None])
+    contrast = np.abs(lin[0] - lout[0])  # step height at the outline
+    valid = np.all(inside_img, axis=1) & (contrast > 0)
+    if not np.any(valid):
+        return np.zeros((0, 2)), np.zeros(0)
+    valid &= contrast >= min_contrast * np.max(contrast[valid])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        falloff = -sign_step(lin, lout) * lin[1] / np.abs(lin[0] - lout[0])
+    valid &= falloff <= max_rim_falloff
+    sign = np.sign(lin[0] - lout[0])[:, None]
+    above = (prof - level_t) * sign > 0  # True on the sphere's side of the level
+    points, weights = [], []
+    mid = len(t) // 2
+    for i in np.nonzero(valid)[0]:
+        a = above[i]
+        # Crossings from above (inside) to below (outside); take the one nearest the outline.
+        idx = np.nonzero(a[:-1] & ~a[1:])[0]
+        if len(idx) == 0:
+            continue
+        k = idx[np.argmin(np.abs(idx + 0.5 - mid))]
+        # A second crossing close by means noise or a structure, not a clean step.
+        if np.sum(a[:-1] != a[1:]) > 1:
+            continue
+        p0, p1 = prof[i, k] - level_t[i, k], prof[i, k + 1] - level_t[i, k + 1]
+        frac = p0 / (p0 - p1) if p0 != p1 else 0.5
+        tc = t[k] + frac * step
+        points.append(outline[i] + dirs[i] * tc)
+        weights.append(contrast[i])
+    if not points:
+        return np.zeros((0, 2)), np.zeros(0)
+    return np.array(points), np.array(weights)
+
+
+def sign_step(lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatArray]
+              ) -> FloatArray:
+    """+1 where the sphere is brighter than its surroundings at the outline, −1 where darker."""
+    return np.where(lin[0] >= lout[0], 1.0, -1.0)
+
+
+def _line_fit(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Least-squares lines y ≈ a + b t for each row of `y`; returns (a, b)."""
+    tm = t.mean()
+    dt = t - tm
+    b = (y - y.mean(axis=1, keepdims=True)) @ dt / np.sum(dt * dt)
+    a = y.mean(axis=1) - b * tm
+    return a, b
+
+
+# --------------------------------------------------------------------------------------------
+# Equation (1): the sphere centre from silhouette rays
+# --------------------------------------------------------------------------------------------
+
+
+def center_from_circle(circle: Sequence[float], radius: float, K: ArrayLike,
+                       distortion: ArrayLike | None = None) -> FloatArray:
+    """Rough centre (camera frame) from an image circle: the ray through its centre, and the
+    distance R / sin α with α the half-angle the circle subtends."""
+    u, v, r = (float(x) for x in circle)
+    c_ray = pixels_to_rays(np.array([[u, v]]), K, distortion)[0]
+    rim = pixels_to_rays(np.array([[u + r, v], [u - r, v], [u, v + r], [u, v - r]]), K,
+                         distortion)
+    alpha = float(np.mean(np.arccos(np.clip(rim @ c_ray, -1.0, 1.0))))
+    return c_ray * radius / np.sin(max(alpha, 1e-6))
+
+
+def fit_center(
+    edge_px: ArrayLike,
+    radius: float,
+    K: ArrayLike,
+    distortion: ArrayLike | None = None,
+    initial: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
+    loss_scale_px: float = 0.3,
+) -> tuple[FloatArray, FloatArray]:
+    """Sphere centre from silhouette pixels by equation (1) (Masselus et al. 2002, §5).
+
+    Every silhouette ray sᵢ is tangent to the sphere: ‖C‖² − R² − (sᵢ·C)² = 0.  Equivalently
+    the angle between sᵢ and C equals asin(R/‖C‖); that angle difference times the focal
+    length is the residual minimised here (pixels), with a soft-L1 loss so that stray edge
+    points (an object touching the outline) count little.
+
+    Parameters
+    ----------
+    edge_px : (M, 2) array_like — sub-pixel silhouette points (u, v).
+    radius : float — sphere radius, capture units.
+    K : (3, 3) array_like; distortion : (5,) array_like or None.
+    initial : (3,) array_like, optional — starting centre (default from a circle fit).
+    weights : (M,) array_like, optional — per-point weights (e.g. edge contrast).
+    loss_scale_px : float — where the soft-L1 loss turns linear (pixels).
+
+    Returns
+    -------
+    center : (3,) float — camera frame, capture units.
+    residual_px : (M,) float — each point's distance from the fitted outline (pixels, signed,
+        positive outside).
+    """
+    from scipy.optimize import least_squares
+
+    pts = np.asarray(edge_px, dtype=np.float64).reshape(-1, 2)
+    if len(pts) < 5:
+        raise ValueError("need at least 5 silhouette points")
+    K = np.asarray(K, dtype=np.float64)
+    s = pixels_to_rays(pts, K, distortion)
+    focal = 0.5 * (K[0, 0] + K[1, 1])
+    wts = np.ones(len(pts)) if weights is None else np.asarray(weights, dtype=np.float64)
+    wts = np.sqrt(wts / np.mean(wts))
+    if initial is None:
+        initial = center_from_circle(_fit_circle(pts), radius, K, distortion)
+    c0 = np.asarray(initial, dtype=np.float64)
+    scale = float(np.linalg.norm(c0))
+
+    def residual(x: FloatArray) -> FloatArray:
+        c = x * scale
+        dist = np.linalg.norm(c)
+        ang = np.arccos(np.clip(s @ c / dist, -1.0, 1.0))
+        return wts * focal * (ang - np.arcsin(min(radius / dist, 1.0)))
+
+    sol = least_squares(residual, c0 / scale, loss="soft_l1", f_scale=loss_scale_px,
+                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+    c = sol.x * scale
+    dist = np.linalg.norm(c)
+    ang = np.arccos(np.clip(s @ c / dist, -1.0, 1.0))
+    return c, focal * (ang - np.arcsin(min(radius / dist, 1.0)))
+
+
+# --------------------------------------------------------------------------------------------
+# Sphere pixels: normals under sub-pixel rays
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SpherePixels:
+    """The pixels of one sphere that carry shading, with their sub-ray geometry.
+
+    Attributes
+    ----------
+    rows, cols : (M,) int — pixel indices (v, u).
+    rays : (M, S, 3) float — the unit sub-rays, camera frame.
+    normals : (M, S, 3) float — unit normals under each sub-ray, camera frame.
+    points : (M, S, 3) float — surface points under each sub-ray, camera frame.
+    weights : (S,) float — the footprint's sub-ray weights (sum 1).
+    cos_view : (M,) float — smallest cosine between a sub-ray's normal and the direction to
+        the camera (1 at the disc centre, 0 at the grazing rim).
+    """
+
+    rows: NDArray[np.intp]
+    cols: NDArray[np.intp]
+    rays: FloatArray
+    normals: FloatArray
+    points: FloatArray
+    weights: FloatArray
+    cos_view: FloatArray
+
+    def moved(self, center: ArrayLike, radius: float) -> SpherePixels:
+        """The same pixels and sub-rays on a sphere moved to `center` (for centre refinement;
+        every sub-ray must still hit it)."""
+        c = np.asarray(center, dtype=np.float64)
+        b = self.rays @ c
+        disc = np.maximum(b * b - (c @ c - radius * radius), 0.0)
+        t = b - np.sqrt(disc)
+        pts = self.rays * t[..., None]
+        normals = (pts - c) / radius
+        cosv = -np.einsum("msk,msk->ms", normals, self.rays).min(axis=1)
+        return SpherePixels(self.rows, self.cols, self.rays, normals, pts, self.weights, cosv)
+
+    @property
+    def mean_normals(self) -> FloatArray:
+        """(M, 3) footprint-weighted mean normal (not renormalised)."""
+        return np.einsum("msk,s->mk", self.normals, self.weights)
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
+def sphere_pixels(
+    center: ArrayLike,
+    radius: float,
+    K: ArrayLike,
+    distortion: ArrayLike | None,
+    shape: tuple[int, int],
+    footprint: Footprint | None = None,
+    min_cos_view: float = 0.2,
+    max_pixels: int = 6000,
+) -> SpherePixels:
+    """Intersect every sub-ray of the pixels inside a sphere's outline with the sphere.
+
+    A pixel is kept when all its sub-rays hit the sphere and the most grazing of them still
+    faces the camera with cos ≥ `min_cos_view` ("away from the grazing rim": there the normal
+    turns fastest and a centre error hurts most).  Large spheres are thinned to at most
+    `max_pixels` pixels on a regular stride (they have shading to spare).
+
+    Parameters
+    ----------
+    center : (3,) array_like — camera frame; radius : float — capture units.
+    shape : (H, W) — image size.
+    """
+    footprint = footprint or box_footprint(4)
+    c = np.asarray(center, dtype=np.float64)
+    u0, v0, r0 = outline_circle(c, radius, K, distortion)
+    h, w = shape
+    pad = r0 * 1.05 + 2
+    j0, j1 = max(0, int(np.floor(v0 - pad))), min(h, int(np.ceil(v0 + pad)) + 1)
+    i0, i1 = max(0, int(np.floor(u0 - pad))), min(w, int(np.ceil(u0 + pad)) + 1)
+    jj, ii = np.mgrid[j0:j1, i0:i1]
+    jj, ii = jj.ravel(), ii.ravel()
+    near = np.hypot(ii - u0, jj - v0) < r0 - 0.5
+    jj, ii = jj[near], ii[near]
+    stride = 1
+    while len(jj) / (stride * stride) > max_pixels:
+        stride += 1
+    if stride > 1:
+        keep = ((jj - j0) % stride == 0) & ((ii - i0) % stride == 0)
+        jj, ii = jj[keep], ii[keep]
+    S = len(footprint.weights)
+    sub = np.stack([ii[:, None] + footprint.offsets[None, :, 0],
+                    jj[:, None] + footprint.offsets[None, :, 1]], axis=-1).reshape(-1, 2)
+    rays = pixels_to_rays(sub, K, distortion)
+    t, hit = intersect_sphere(rays, c, radius)
+    pts = rays * np.where(hit, t, 0.0)[:, None]
+    normals = (pts - c) / radius
+    cosv = -np.einsum("ij,ij->i", normals, rays)
+    cosv = np.where(hit, cosv, -1.0).reshape(-1, S)
+    cos_min = cosv.min(axis=1)
+    keep = cos_min >= min_cos_view
+    return SpherePixels(
+        rows=jj[keep].astype(np.intp), cols=ii[keep].astype(np.intp),
+        rays=rays.reshape(-1, S, 3)[keep], normals=normals.reshape(-1, S, 3)[keep], points=pts.reshape(-1, S, 3)[keep],
+        weights=np.asarray(footprint.weights, dtype=np.float64), cos_view=cos_min[keep],
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# One sphere, fitted; all spheres of a capture
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Sphere:
+    """One fitted sphere.
+
+    Attributes
+    ----------
+    center : (3,) float — camera frame, capture units.
+    radius : float — capture units.
+    circle_px : (u, v, r) — the image circle it was found at (pixels).
+    edge_residual_px : float — RMS distance of the inlier silhouette points from the outline.
+    edge_points : int — how many silhouette points the fit used.
+    silhouette_center : (3,) float or None — the centre by eq. (1) alone, when `center` was
+        refined afterwards from the shading (`ffls.lights.calibrate_spheres`).
+    bounce : float — the floor-bounce coefficient κ calibrated for this sphere (0: none).
+    """
+
+    center: FloatArray
+    radius: float
+    circle_px: tuple[float, float, float]
+    edge_residual_px: float
+    edge_points: int
+    silhouette_center: FloatArray | None = None
+    bounce: float = 0.0
+
+    def to_dict(self) -> dict:
+        return {
+            "center": [float(x) for x in self.center], "radius": float(self.radius),
+            "edge_residual_px": float(self.edge_residual_px),
+            "circle_px": [float(x) for x in self.circle_px], "edge_points": int(self.edge_points),
+            "silhouette_center": None if self.silhouette_center is None
+            else [float(x) for x in self.silhouette_center],
+            "bounce": float(self.bounce),
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> Sphere:
+        sc = d.get("silhouette_center")
+        return cls(np.asarray(d["center"], float), float(d["radius"]),
+                   tuple(float(x) for x in d["circle_px"]), float(d["edge_residual_px"]),
+                   int(d["edge_points"]), None if sc is None else np.asarray(sc, float),
+                   float(d.get("bounce", 0.0)))
+
+
+@dataclass
+class SpheresResult:
+    """The spheres of a capture and the stage frame they define.
+
+    Attributes
+    ----------
+    spheres : list of Sphere — in a stable order (by image row, then column).
+    stage : StageFrame — from `conventions.stage_frame_from_spheres`.
+    shape : (H, W) — size of the photos the spheres were measured in.
+    K : (3, 3) float; distortion : (5,) float — the camera they were measured with.
+    hinted : bool — the circles came from ``[spheres] circles``.
+    calibration : dict — how the centres were refined from the shading (empty: eq. (1) only).
+    percentile : (H, W) float32 or None — the percentile image (not saved in caches).
+    """
+
+    spheres: list[Sphere]
+    stage: StageFrame
+    shape: tuple[int, int]
+    K: FloatArray
+    distortion: FloatArray
+    hinted: bool = False
+    calibration: dict = field(default_factory=dict)
+    percentile: NDArray[np.float32] | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "version": SPHERES_VERSION,
+            "spheres": [s.to_dict() for s in self.spheres],
+            "stage": self.stage.to_dict(), "shape": list(self.shape),
+            "K": np.asarray(self.K).tolist(), "distortion": np.asarray(self.distortion).tolist(),
+            "hinted": self.hinted, "calibration": self.calibration,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict) -> SpheresResult:
+        return cls([Sphere.from_dict(s) for s in d["spheres"]], StageFrame.from_dict(d["stage"]),
+                   tuple(d["shape"]), np.asarray(d["K"], float),
+                   np.asarray(d["distortion"], float), bool(d.get("hinted", False)),
+                   dict(d.get("calibration") or {}))
+
+    def key(self) -> str:
+        """A digest of the geometry (for per-photo cache keys)."""
+        return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
+
+    def pixels(self, footprint: Footprint | None = None, min_cos_view: float = 0.2
+               ) -> list[SpherePixels]:
+        """The shading pixels of every sphere (see `sphere_pixels`)."""
+        return [sphere_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
+                              footprint, min_cos_view) for s in self.spheres]
+
+
+def fit_sphere(
+    image: NDArray, circle: Sequence[float], radius: float, K: ArrayLike,
+    distortion: ArrayLike | None = None, iterations: int = 3,
+) -> Sphere:
+    """Sub-pixel silhouette and equation (1) for one sphere seen at `circle` in `image`.
+
+    The profiles are first taken across the circle, then — once a centre is known — across the
+    exact projected outline of the fitted sphere (an ellipse off the optical axis, bent by any
+    lens distortion), which removes the circle's misfit from the edge search.
+
+    Raises
+    ------
+    ValueError
+        Too few silhouette points for a fit.
+    """
+    circ = tuple(float(x) for x in circle)
+    pts, wts = radial_edges(image, circ)
+    if len(pts) < 12:
+        raise ValueError("too few silhouette edge points")
+    center, res = fit_center(pts, radius, K, distortion, weights=wts)
+    for _ in range(iterations):
+        outline = silhouette_outline(center, radius, K, distortion,
+                                     n=max(96, int(8 * np.pi * circ[2])))
+        u, v, r = outline_circle(center, radius, K, distortion)
+        centre_px = rays_to_pixels(center[None], K, distortion)[0]
+        pts, wts = radial_edges(image, (u, v, r), center_px=centre_px, outline=outline)
+        if len(pts) < 12:
+            raise ValueError("too few silhouette edge points")
+        center, res = fit_center(pts, radius, K, distortion, initial=center, weights=wts)
+    inliers = np.abs(res) < max(1.0, 3.0 * 1.4826 * np.median(np.abs(res)))
+    rms = float(np.sqrt(np.mean(res[inliers] ** 2)))
+    return Sphere(center, float(radius), outline_circle(center, radius, K, distortion), rms,
+                  int(inliers.sum()))
+
+
+def detect_spheres(
+    percentile: NDArray,
+    radius: float,
+    K: ArrayLike,
+    distortion: ArrayLike | None = None,
+    hints: Sequence[Sequence[float]] | None = None,
+    count: int | None = None,
+    stage_origin: ArrayLike | None = None,
+    stage_up: ArrayLike | None = None,
+) -> SpheresResult:
+    """Find and fit the spheres in a percentile image.
+
+    Parameters
+    ----------
+    percentile : (H, W) float — per-pixel high percentile of the photos' luminance.
+    radius : float — the spheres' radius, capture units.
+    K, distortion : the camera.
+    hints : list of (u, v, r_px), optional — ``[spheres] circles``; skips detection.
+    count : int, optional — keep at most this many detected spheres.
+    stage_origin, stage_up : (3,), optional — ``[stage]`` overrides (camera frame).
+
+    Raises
+    ------
+    CaptureError
+        No sphere found or none could be fitted.
+    """
+    img = np.asarray(percentile, dtype=np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    if hints:
+        circles = [tuple(float(x) for x in c) for c in hints]
+    else:
+        circles = find_circles(img, count=count)
+        if not circles:
+            raise CaptureError("no spheres found in the photos (give [spheres] circles hints "
+                               "in ffls.toml)")
+    spheres = []
+    for c in circles:
+        try:
+            spheres.append(fit_sphere(img, c, radius, K, dist))
+        except ValueError:
+            if hints:
+                raise CaptureError(f"no clean silhouette at the hinted circle {list(c)}") from None
+    if not spheres:
+        raise CaptureError("no sphere silhouette could be fitted")
+    spheres.sort(key=lambda s: (round(s.circle_px[1] / max(s.circle_px[2], 1.0)), s.circle_px[0]))
+    centers = np.array([s.center for s in spheres])
+    stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
+    return SpheresResult(spheres, stage, img.shape, K, dist, hinted=bool(hints),
+                         percentile=np.asarray(percentile, dtype=np.float32))
+
+
+def percentile_image(
+    paths: Sequence[Path],
+    load: Callable[[Path], NDArray],
+    max_photos: int = 48,
+    progress: ProgressCallback | None = None,
+) -> tuple[NDArray[np.float32], list[str]]:
+    """Per-pixel high percentile of the luminance of up to `max_photos` evenly spread photos.
+
+    Parameters
+    ----------
+    paths : the photos; load : path → (H, W) luminance (may raise `FflsError`: skipped).
+
+    Returns
+    -------
+    image : (H, W) float32 — the k-th largest value, k = 2 for ≥ 8 photos, else 1.
+    skipped : list of str — messages for photos that could not be read.
+    """
+    n = len(paths)
+    if n == 0:
+        raise CaptureError("no photos")
+    pick = sorted(set(np.linspace(0, n - 1, min(n, max_photos)).round().astype(int).tolist()))
+    acc = TopK(2 if len(pick) >= 8 else 1)
+    skipped = []
+    for i, idx in enumerate(pick):
+        try:
+            acc.add(load(paths[idx]))
+        except (FflsError, ValueError) as exc:
+            skipped.append(str(exc))
+        if progress:
+            progress(i + 1, len(pick))
+    if acc.count == 0:
+        raise CaptureError(f"none of the photos could be read ({skipped[0]})")
+    return acc.result(), skipped
+
+
+def detect_spheres_for_capture(
+    capture, progress: ProgressCallback | None = None, max_photos: int = 48,
+    count: int | None = None, use_cache: bool = True,
+) -> SpheresResult:
+    """Detect and fit the spheres of a capture (once), cached in ``.ffls-cache/lights``.
+
+    Reads the sphere photos (``[images] spheres_glob`` when a wide camera sees the spheres)
+    through `ffls.radiometry.load_radiance`.
+
+    Parameters
+    ----------
+    capture : ffls.capture.Capture
+    progress : callable(done, total), optional.
+    """
+    from ffls.radiometry import load_radiance
+
+    paths = list(capture.photos_for_spheres)
+    cache_file = None
+    if use_cache:
+        key = _detection_key(capture, paths, max_photos, count)
+        cache_file = capture.cache_dir / "lights" / f"spheres-{key[:24]}.json"
+        if cache_file.is_file():
+            try:
+                return SpheresResult.from_dict(json.loads(cache_file.read_text()))
+            except (ValueError, KeyError, TypeError):
+                pass
+
+    def load(p: Path) -> NDArray:
+        return luminance(load_radiance(p, capture.camera.response).radiance)
+
+    pct, _ = percentile_image(paths, load, max_photos, progress)
+    result = detect_spheres(
+        pct, capture.spheres.radius, capture.camera.K, capture.camera.distortion,
+        hints=capture.spheres.circles, count=count,
+        stage_origin=capture.stage.origin, stage_up=capture.stage.up,
+    )
+    if cache_file is not None:
+        from ffls.io import write_json_atomic
+
+        write_json_atomic(cache_file, result.to_dict())
+    return result
+
+
+def _detection_key(capture, paths: Iterable[Path], max_photos: int, count: int | None) -> str:
+    h = hashlib.sha256()
+    cam = capture.camera
+    h.update(json.dumps([SPHERES_VERSION, cam.fx, cam.fy, cam.cx, cam.cy, list(cam.distortion),
+                         cam.response, capture.spheres.radius,
+                         None if capture.spheres.circles is None else list(capture.spheres.circles),
+                         capture.stage.origin, capture.stage.up, max_photos, count]).encode())
+    for p in paths:
+        try:
+            st = p.stat()
+            h.update(f"{capture.relative_name(p)}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+        except OSError:
+            h.update(f"{p}:missing\n".encode())
+    return h.hexdigest()

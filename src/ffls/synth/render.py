@@ -1,0 +1,414 @@
+"""Rendering a virtual capture with Mitsuba 3: variant probing, per-photo renders, the cache.
+
+Variant: ``llvm_ad_rgb`` is ~3× faster than ``scalar_rgb`` here, but with an LLVM older than
+Debian's libllvm19 its first render *aborts the interpreter* (``LLVM ERROR: Cannot select …
+fminimum``), which no ``try`` can catch.  So it is probed once per process in a subprocess (a
+tiny render with the plugins ffls uses) and ``auto`` falls back to ``scalar_rgb``.
+
+Per photo: the scene is loaded once per capture and the light moved through ``mi.traverse``
+parameters (keeps LLVM's compiled kernels), then ``mi.render(scene, seed=s_i, spp=n)`` with a
+distinct seed per photo, s_i = SeedSequence([seed, 0, i]).  Output is bitwise deterministic
+for a fixed seed and variant (the film's box filter gives each pixel its own samples, so
+threads never add into the same pixel in a varying order).
+
+Cache: each written image has a sidecar in ``OUT/.ffls-cache/synth/`` holding a hash of every
+parameter it depends on (scene fingerprint, Mitsuba version, variant, size, spp, seed, light,
+encoding, floor, depth) and the file's size and mtime; a rerun reuses an image whose sidecar
+matches and re-renders anything else.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import json
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Callable, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ffls.capture import CACHE_DIR_NAME, MANIFEST_NAME, format_manifest
+from ffls.errors import FflsError
+from ffls.io import write_exr, write_jpeg, write_json_atomic, write_png, write_text_atomic
+from ffls.synth import envmap_emitter, scene
+from ffls.synth.config import SynthConfig
+from ffls.synth.truth import TRUTH_NAME, truth_dict
+
+ProgressCallback = Callable[[int, int], None]
+
+PROBE_TIMEOUT_S = 300.0
+CACHE_SUBDIR = "synth"
+_PHOTO_TAG = 0
+_TRUTH_TAG = 1
+
+_PROBE_SCRIPT = r"""
+import sys
+import numpy as np
+import mitsuba as mi
+mi.set_variant(sys.argv[1])
+T = mi.ScalarTransform4f
+scene = mi.load_dict({
+    "type": "scene",
+    "integrator": {"type": "path", "max_depth": 3, "hide_emitters": True},
+    "sensor": {"type": "perspective", "fov": 40,
+               "to_world": T().look_at(origin=[0, -3, 1], target=[0, 0, 0], up=[0, 0, 1]),
+               "film": {"type": "hdrfilm", "width": 16, "height": 12,
+                        "rfilter": {"type": "box"}}},
+    "ball": {"type": "sphere", "bsdf": {"type": "roughplastic"}},
+    "gold": {"type": "sphere", "center": [1.5, 0, 0], "radius": 0.5,
+             "bsdf": {"type": "roughconductor", "material": "Au"}},
+    "floor": {"type": "rectangle", "to_world": T().translate([0, 0, -1]).scale(5)},
+    "sun": {"type": "directional", "direction": [0, 0, -1]},
+    "lamp": {"type": "point", "position": [0, -2, 2]},
+    "sky": {"type": "envmap", "bitmap": mi.Bitmap(np.ones((9, 16, 3), np.float32))},
+})
+img = np.asarray(mi.render(scene, spp=4))
+assert img.shape == (12, 16, 3) and np.all(np.isfinite(img)) and img.mean() > 0
+print("ffls-probe-ok")
+"""
+
+
+# --------------------------------------------------------------------------------------------
+# Variants
+# --------------------------------------------------------------------------------------------
+
+
+@functools.cache
+def probe_variant(variant: str) -> tuple[bool, str]:
+    """Whether a Mitsuba variant renders in this environment, tried in a subprocess.
+
+    Returns
+    -------
+    ok : bool
+    reason : str — empty when ok, else the last line the probe printed (or the timeout).
+    """
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", _PROBE_SCRIPT, variant], capture_output=True, text=True,
+            timeout=PROBE_TIMEOUT_S, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+    except subprocess.TimeoutExpired:
+        return False, f"probe render timed out after {PROBE_TIMEOUT_S:.0f} s"
+    except OSError as exc:
+        return False, f"cannot start the probe ({exc})"
+    if proc.returncode == 0 and "ffls-probe-ok" in proc.stdout:
+        return True, ""
+    lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
+    return False, lines[-1].strip() if lines else f"probe exited with code {proc.returncode}"
+
+
+def resolve_variant(requested: str) -> str:
+    """``auto`` → ``llvm_ad_rgb`` when it works here, else ``scalar_rgb``.
+
+    Raises
+    ------
+    FflsError
+        ``llvm_ad_rgb`` asked for explicitly but it does not work here.
+    """
+    if requested == "scalar_rgb":
+        return requested
+    if requested not in ("auto", "llvm_ad_rgb"):
+        raise FflsError(f"unknown Mitsuba variant {requested!r} (auto, scalar_rgb, llvm_ad_rgb)")
+    ok, reason = probe_variant("llvm_ad_rgb")
+    if ok:
+        return "llvm_ad_rgb"
+    if requested == "llvm_ad_rgb":
+        raise FflsError(f"Mitsuba variant llvm_ad_rgb does not work here ({reason}); "
+                        "use --variant scalar_rgb or auto (Debian's libllvm19 makes it work)")
+    return "scalar_rgb"
+
+
+def _mitsuba(variant: str, threads: int | None) -> Any:
+    import drjit as dr
+    import mitsuba as mi
+
+    mi.set_variant(variant)
+    if threads is not None:
+        dr.set_thread_count(int(threads))
+    return mi
+
+
+def mitsuba_version() -> str:
+    try:
+        return metadata.version("mitsuba")
+    except metadata.PackageNotFoundError:  # pragma: no cover
+        import mitsuba as mi
+
+        return str(mi.__version__)
+
+
+# --------------------------------------------------------------------------------------------
+# Seeds, names, encodings
+# --------------------------------------------------------------------------------------------
+
+
+def image_seed(seed: int, index: int, tag: int = _PHOTO_TAG) -> int:
+    """The render seed of photo `index` (tag 0) or truth map `index` (tag 1): a 32-bit value
+    from ``numpy.random.SeedSequence([seed, tag, index])``, distinct per image and stable."""
+    state = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, tag, int(index)])
+    return int(state.generate_state(1, dtype=np.uint32)[0])
+
+
+def image_names(count: int, suffix: str) -> list[str]:
+    """``images/0000.<suffix>`` …, zero-padded to at least four digits (natural order)."""
+    digits = max(4, len(str(max(count - 1, 0))))
+    return [f"images/{i:0{digits}d}.{suffix}" for i in range(count)]
+
+
+def encode_photo(radiance: NDArray, encoding: str) -> NDArray:
+    """Linear radiance (H, W, 3) → the stored values of `encoding`.
+
+    ``exr``: float32 as is.  ``png16``: round(65535 · clip(L, 0, 1)), linear.  ``png8`` and
+    ``jpg``: round(255 · sRGB(clip(L, 0, 1))) (IEC 61966-2-1), like an LDR camera; values above
+    1 clip, as a sensor saturates.
+    """
+    from ffls.radiometry import linear_to_srgb
+
+    r = np.asarray(radiance, dtype=np.float32)
+    if encoding == "exr":
+        return r
+    if encoding == "png16":
+        return np.round(np.clip(r, 0.0, 1.0) * 65535.0).astype(np.uint16)
+    if encoding in ("png8", "jpg"):
+        return np.round(linear_to_srgb(r) * 255.0).astype(np.uint8)
+    raise ValueError(f"unknown encoding {encoding!r}")
+
+
+def write_photo(path: Path, radiance: NDArray, encoding: str) -> None:
+    """Encode and write one photo atomically."""
+    values = encode_photo(radiance, encoding)
+    if encoding == "exr":
+        write_exr(path, values)
+    elif encoding == "jpg":
+        write_jpeg(path, values, quality=95)
+    else:
+        write_png(path, values)
+
+
+# --------------------------------------------------------------------------------------------
+# The cache
+# --------------------------------------------------------------------------------------------
+
+
+def _key(params: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()
+
+
+def _sidecar(root: Path, name: str) -> Path:
+    return root / CACHE_DIR_NAME / CACHE_SUBDIR / f"{name}.json"
+
+
+def _is_cached(root: Path, name: str, key: str) -> bool:
+    image = root / name
+    side = _sidecar(root, name)
+    try:
+        data = json.loads(side.read_text(encoding="utf-8"))
+        st = image.stat()
+    except (OSError, ValueError):
+        return False
+    return (isinstance(data, dict) and data.get("key") == key
+            and data.get("size") == st.st_size and data.get("mtime_ns") == st.st_mtime_ns)
+
+
+def _record(root: Path, name: str, key: str, params: dict[str, Any]) -> None:
+    st = (root / name).stat()
+    write_json_atomic(_sidecar(root, name), {"key": key, "size": st.st_size,
+                                             "mtime_ns": st.st_mtime_ns, "params": params})
+
+
+def _remove_stale(root: Path, folder: str, keep: set[str]) -> None:
+    """Delete images ffls synth wrote earlier (they have a sidecar) that this run does not make.
+
+    A rerun with fewer lights or another encoding must not leave old photos matching the glob.
+    """
+    side_dir = root / CACHE_DIR_NAME / CACHE_SUBDIR / folder
+    if not side_dir.is_dir():
+        return
+    for side in side_dir.glob("*.json"):
+        name = f"{folder}/{side.name[:-5]}"
+        if name in keep:
+            continue
+        (root / name).unlink(missing_ok=True)
+        side.unlink(missing_ok=True)
+
+
+def _write_if_changed(path: Path, text: str) -> None:
+    try:
+        if path.read_text(encoding="utf-8") == text:
+            return
+    except OSError:
+        pass
+    write_text_atomic(path, text)
+
+
+# --------------------------------------------------------------------------------------------
+# The capture
+# --------------------------------------------------------------------------------------------
+
+
+def manifest_text(config: SynthConfig) -> str:
+    """The ``ffls.toml`` of a virtual capture (true intrinsics, no distortion)."""
+    K = scene.intrinsics(config.width, config.height)
+    data = {
+        "capture": {"name": "ffls synth", "unit": "m"},
+        "camera": {"fx": float(K[0, 0]), "fy": float(K[1, 1]), "cx": float(K[0, 2]),
+                   "cy": float(K[1, 2]), "distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
+                   "response": config.response, "width": int(config.width),
+                   "height": int(config.height)},
+        "spheres": {"radius": float(scene.SPHERE_RADIUS)},
+        "images": {"glob": f"images/*.{config.suffix}"},
+    }
+    comments = {
+        "camera.fx": "pixels; the virtual pinhole camera's exact intrinsics (truth.json)",
+        "camera.response": "linear EXR / 16-bit PNG, or 8-bit sRGB (an LDR camera)",
+        "spheres.radius": "metres; four matte white spheres (albedo 0.8)",
+    }
+    return format_manifest(data, comments)
+
+
+def _truth_names(sources: Sequence[str]) -> list[str]:
+    names: list[str] = []
+    for src in sources:
+        stem = src.split(":", 1)[1] if src.startswith(envmap_emitter.PROCEDURAL_PREFIX) \
+            else Path(src).stem
+        stem = re.sub(r"[^A-Za-z0-9_.-]+", "_", stem) or "envmap"
+        name, k = f"truth/{stem}.exr", 2
+        while name in names:
+            name, k = f"truth/{stem}-{k}.exr", k + 1
+        names.append(name)
+    return names
+
+
+class _Stage:
+    """One loaded Mitsuba scene of the stage; the light is moved between renders."""
+
+    def __init__(self, mi: Any, config: SynthConfig, light_entry: dict[str, Any]) -> None:
+        self.mi = mi
+        self.scene = mi.load_dict(scene.scene_dict(
+            mi, config.width, config.height, light_entry,
+            floor_albedo=config.floor_albedo, max_depth=config.path_depth))
+        self.params = mi.traverse(self.scene)
+
+    def render(self, seed: int, spp: int, light: scene.Light | None = None) -> NDArray:
+        if light is not None:
+            scene.update_light(self.mi, self.params, light)
+        image = self.mi.render(self.scene, seed=int(seed), spp=int(spp))
+        return np.array(image, dtype=np.float32)
+
+
+def _photo_params(config: SynthConfig, variant: str, light: scene.Light, seed: int,
+                  common: dict[str, Any]) -> dict[str, Any]:
+    return {**common, "what": "photo", "spp": config.spp, "seed": seed,
+            "encoding": config.encoding,
+            "light": {"type": light.kind, "direction": light.direction.tolist(),
+                      "distance": light.distance, "irradiance": light.irradiance}}
+
+
+def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
+                   progress: ProgressCallback | None = None) -> Path:
+    """Render a virtual capture: ``ffls.toml``, ``images/*``, ``truth.json`` (+ ``truth/*.exr``).
+
+    Parameters
+    ----------
+    out_dir : path-like — the capture folder (created if missing).  Images already rendered
+        with the same parameters are reused; stale ones from an earlier run are removed.
+    config : SynthConfig
+    progress : callable ``(done, total)``, optional — called after each image (photos and
+        environment-map truths; reused images count as done at once).
+
+    Returns
+    -------
+    Path — the capture folder (for `ffls.capture.load_capture`).
+
+    Raises
+    ------
+    FflsError
+        An unreadable environment map, or ``llvm_ad_rgb`` requested where it does not work.
+    """
+    root = Path(out_dir)
+    root.mkdir(parents=True, exist_ok=True)
+    root = root.resolve()
+    variant = resolve_variant(config.variant)
+    try:
+        layout = config.light_layout()
+    except ValueError as exc:
+        raise FflsError(f"light layout: {exc}") from None
+    lights = [scene.make_light(config.light, d, r, config.irradiance)
+              for d, r in zip(layout.directions, layout.distances, strict=True)]
+    names = image_names(len(lights), config.suffix)
+    seeds = [image_seed(config.seed, i) for i in range(len(lights))]
+
+    maps = [envmap_emitter.load_latlong(src) for src in config.envmaps]
+    truth_names = _truth_names([name for _, name in maps])
+    truth_seeds = [image_seed(config.seed, k, _TRUTH_TAG) for k in range(len(maps))]
+    env_entries = [{"source": name, "image": img, "spp": config.truth_spp, "seed": s}
+                   for (_, name), img, s in zip(maps, truth_names, truth_seeds, strict=True)]
+
+    common = {"scene": scene.scene_fingerprint(), "mitsuba": mitsuba_version(),
+              "variant": variant, "width": config.width, "height": config.height,
+              "depth": config.path_depth, "floor_albedo": config.floor_albedo}
+
+    truth_text = json.dumps(truth_dict(config, variant, lights, names, seeds, env_entries),
+                            indent=2, allow_nan=False) + "\n"
+    truth_path = root / TRUTH_NAME
+    try:
+        if truth_path.read_text(encoding="utf-8") != truth_text:
+            truth_path.unlink()  # an interrupted run must not leave a stale truth behind
+    except OSError:
+        pass
+    _write_if_changed(root / MANIFEST_NAME, manifest_text(config))
+    _remove_stale(root, "images", set(names))
+    _remove_stale(root, "truth", set(truth_names))
+
+    total = len(lights) + len(maps)
+    done = 0
+    if progress is not None:
+        progress(done, total)
+
+    def step() -> None:
+        nonlocal done
+        done += 1
+        if progress is not None:
+            progress(done, total)
+
+    mi = None
+    stage: _Stage | None = None
+    for light, name, seed in zip(lights, names, seeds, strict=True):
+        params = _photo_params(config, variant, light, seed, common)
+        key = _key(params)
+        if not _is_cached(root, name, key):
+            if stage is None:
+                mi = _mitsuba(variant, config.threads)
+                # Built with a fixed placeholder light and always re-lit through the same
+                # parameter update, so a photo's bytes never depend on which photo came first.
+                placeholder = scene.make_light(config.light, [0.0, 0.0, 1.0], config.distance,
+                                               config.irradiance)
+                stage = _Stage(mi, config, scene.light_emitter_dict(mi, placeholder))
+            radiance = stage.render(seed, config.spp, light)
+            write_photo(root / name, radiance, config.encoding)
+            _record(root, name, key, params)
+        step()
+
+    for (pixels, source), name, seed in zip(maps, truth_names, truth_seeds, strict=True):
+        digest = hashlib.sha256(np.ascontiguousarray(pixels).tobytes()).hexdigest()
+        params = {**common, "what": "envmap", "spp": config.truth_spp, "seed": seed,
+                  "map_sha256": digest, "shape": list(pixels.shape),
+                  "row_upsample": envmap_emitter.ROW_UPSAMPLE, "source": source}
+        key = _key(params)
+        if not _is_cached(root, name, key):
+            mi = mi or _mitsuba(variant, config.threads)
+            env_stage = _Stage(mi, config, envmap_emitter.envmap_emitter_dict(mi, pixels))
+            radiance = env_stage.render(seed, config.truth_spp)
+            write_exr(root / name, radiance)
+            _record(root, name, key, params)
+        step()
+
+    _write_if_changed(truth_path, truth_text)
+    return root

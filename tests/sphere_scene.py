@@ -1,0 +1,284 @@
+"""An exact analytic virtual light stage for the tests of spheres and lights.
+
+Lambertian spheres on a floor seen through a pinhole (optionally with lens distortion), lit by a
+directional light, a point light or a small square area light, rendered with supersampled box
+pixel footprints (`ss`² rays per pixel over the spheres), hard shadows between all spheres
+(including a grey "object" sphere), and an optional floor bounce (uniform floor radiance, the
+(1 − N·up)/2 view factor).  Everything is known exactly: the truth to test against.
+
+This is a test fixture, not library code; `ffls.synth` (Mitsuba) is the full virtual stage.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ffls.conventions import StageFrame, intrinsic_matrix, pixels_to_rays, rays_to_pixels
+from ffls.io import write_exr, write_png
+from ffls.radiometry import linear_to_srgb
+
+
+@dataclass
+class Scene:
+    width: int = 160
+    height: int = 120
+    f: float = 700.0
+    distortion: tuple = (0.0, 0.0, 0.0, 0.0, 0.0)
+    elevation_deg: float = 35.0
+    distance: float = 1.2
+    radius: float = 0.025
+    spread: float = 0.085  # sphere centres at (±spread, ±spread, 0) in the stage frame
+    albedo: float = 0.8
+    floor_albedo: float = 0.0
+    # Extra occluders (stage frame centre, radius, albedo): "objects" casting shadows.
+    occluders: list = field(default_factory=list)
+
+    @property
+    def K(self) -> np.ndarray:
+        return intrinsic_matrix(self.f, self.f, (self.width - 1) / 2, (self.height - 1) / 2)
+
+    @property
+    def stage(self) -> StageFrame:
+        e = np.radians(self.elevation_deg)
+        cam = np.array([self.distance * np.cos(e), 0.0, self.distance * np.sin(e)])
+        rcs = np.array([[0.0, 1.0, 0.0], [np.sin(e), 0.0, -np.cos(e)], [-np.cos(e), 0.0, -np.sin(e)]])
+        origin_camera = rcs @ (np.zeros(3) - cam)
+        return StageFrame(origin_camera, rcs.T)
+
+    @property
+    def centers_stage(self) -> np.ndarray:
+        s = self.spread
+        return np.array([[s, -s, 0.0], [s, s, 0.0], [-s, -s, 0.0], [-s, s, 0.0]])
+
+    @property
+    def centers_camera(self) -> np.ndarray:
+        return self.stage.points_to_camera(self.centers_stage)
+
+    def circles(self) -> list[list[float]]:
+        """Approximate image circles (u, v, r_px) of the white spheres."""
+        out = []
+        for c in self.centers_camera:
+            u, v = rays_to_pixels(c[None], self.K, self.distortion)[0]
+            r = self.f * self.radius / np.sqrt(c @ c - self.radius**2)
+            out.append([float(u), float(v), float(r)])
+        return out
+
+    def manifest(self, glob: str = "images/*.exr", response: str = "linear",
+                 hints: bool = False) -> str:
+        K = self.K
+        text = (
+            f"[camera]\nfx = {K[0, 0]!r}\nfy = {K[1, 1]!r}\ncx = {K[0, 2]!r}\ncy = {K[1, 2]!r}\n"
+            f"distortion = {list(map(float, self.distortion))!r}\nresponse = \"{response}\"\n"
+            f"width = {self.width}\nheight = {self.height}\n"
+            f"[spheres]\nradius = {self.radius!r}\n"
+        )
+        if hints:
+            text += f"circles = {[[round(v, 1) for v in c] for c in self.circles()]!r}\n"
+        return text + f"[images]\nglob = \"{glob}\"\n"
+
+
+def _hit_spheres(origins, dirs, centers, radii):
+    """Nearest hit t (inf if none) and index over spheres for rays o + t d (d unit)."""
+    best_t = np.full(len(dirs), np.inf)
+    best_i = np.full(len(dirs), -1)
+    for i, (c, r) in enumerate(zip(centers, radii, strict=True)):
+        oc = origins - c
+        b = np.einsum("ij,ij->i", oc, dirs)
+        disc = b * b - (np.einsum("ij,ij->i", oc, oc) - r * r)
+        ok = disc >= 0
+        sq = np.sqrt(np.where(ok, disc, 0.0))
+        t = -b - sq
+        t = np.where(t > 1e-9, t, -b + sq)
+        t = np.where(ok & (t > 1e-9), t, np.inf)
+        closer = t < best_t
+        best_t = np.where(closer, t, best_t)
+        best_i = np.where(closer, i, best_i)
+    return best_t, best_i
+
+
+def light_samples(light: dict) -> tuple[np.ndarray, np.ndarray, bool]:
+    """Stage-frame sample positions (or directions) and weights of a light."""
+    if light["type"] == "directional":
+        return np.asarray(light["direction"], float)[None], np.array([light["irradiance"]]), True
+    pos = np.asarray(light["position"], float)
+    if light["type"] == "point":
+        return pos[None], np.array([light["intensity"]]), False
+    # Square area light of side `size`, facing the origin, Lambertian emitter: n² point samples
+    # with the emitter cosine folded into each sample's intensity along the way (done later).
+    n = light.get("samples", 4)
+    size = light["size"]
+    normal = -pos / np.linalg.norm(pos)
+    e1 = np.cross(normal, [0.0, 0.0, 1.0])
+    if np.linalg.norm(e1) < 1e-9:
+        e1 = np.array([1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    g = ((np.arange(n) + 0.5) / n - 0.5) * size
+    pts = np.array([pos + a * e1 + b * e2 for a in g for b in g])
+    return pts, np.full(len(pts), light["intensity"] / len(pts)), False
+
+
+def render(scene: Scene, light: dict, ss: int = 6, ambient: float = 0.0) -> np.ndarray:
+    """Linear (H, W, 3) float32 radiance of the scene under `light` (stage-frame dict)."""
+    st = scene.stage
+    centers = list(scene.centers_stage)
+    radii = [scene.radius] * 4
+    albedos = [scene.albedo] * 4
+    for c, r, a in scene.occluders:
+        centers.append(np.asarray(c, float))
+        radii.append(r)
+        albedos.append(a)
+    centers = np.array(centers)
+    floor_z = -scene.radius
+    K = scene.K
+    H, W = scene.height, scene.width
+    # Supersample only where a sphere can be seen; one ray per pixel elsewhere.
+    fine = np.zeros((H, W), bool)
+    for c, r in zip(centers, radii, strict=True):
+        cc = st.points_to_camera(c[None])[0]
+        u, v = rays_to_pixels(cc[None], K, scene.distortion)[0]
+        rp = scene.f * r / np.sqrt(cc @ cc - r * r) * 1.3 + 3
+        j0, j1 = int(max(0, v - rp)), int(min(H, v + rp + 1))
+        i0, i1 = int(max(0, u - rp)), int(min(W, u + rp + 1))
+        fine[j0:j1, i0:i1] = True
+    jj, ii = np.mgrid[0:H, 0:W]
+    offs = (np.arange(ss) + 0.5) / ss - 0.5
+    ou, ov = np.meshgrid(offs, offs)
+    img = np.zeros((H, W))
+    for mask, du, dv in ((fine, ou.ravel(), ov.ravel()), (~fine, np.zeros(1), np.zeros(1))):
+        pu = (ii[mask][:, None] + du[None]).ravel()
+        pv = (jj[mask][:, None] + dv[None]).ravel()
+        rays_cam = pixels_to_rays(np.stack([pu, pv], -1), K, scene.distortion)
+        dirs = st.directions_to_stage(rays_cam)
+        origins = np.broadcast_to(st.camera_center_stage, dirs.shape)
+        rad = _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient)
+        img[mask] = rad.reshape(-1, len(du)).mean(axis=1)
+    return np.repeat(img[..., None], 3, axis=2).astype(np.float32)
+
+
+def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient):
+    t_s, idx = _hit_spheres(origins, dirs, centers, radii)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_f = np.where(dirs[:, 2] < 0, (floor_z - origins[:, 2]) / dirs[:, 2], np.inf)
+    on_sphere = t_s < t_f
+    on_floor = ~on_sphere & np.isfinite(t_f)
+    t = np.where(on_sphere, t_s, t_f)
+    P = origins + np.where(np.isfinite(t), t, 0.0)[:, None] * dirs
+    N = np.zeros_like(P)
+    N[:, 2] = 1.0
+    sel = np.nonzero(on_sphere)[0]
+    N[sel] = (P[sel] - centers[idx[sel]]) / np.array(radii)[idx[sel], None]
+    rho = np.where(on_sphere, np.array(albedos)[np.maximum(idx, 0)], scene.floor_albedo)
+    pts, weights, distant = light_samples(light)
+    irr = np.zeros(len(P))
+    for q, wgt in zip(pts, weights, strict=True):
+        if distant:
+            L = np.broadcast_to(q / np.linalg.norm(q), P.shape)
+            falloff = np.full(len(P), wgt)
+            dist = np.full(len(P), np.inf)
+        else:
+            v = q - P
+            dist = np.linalg.norm(v, axis=1)
+            L = v / dist[:, None]
+            falloff = wgt / dist**2
+            if light["type"] == "area":
+                normal = -np.asarray(light["position"], float)
+                normal /= np.linalg.norm(normal)
+                falloff = falloff * np.maximum(0.0, -(L @ normal))
+        cos = np.maximum(0.0, np.einsum("ij,ij->i", N, L))
+        lit = cos > 0
+        shadow_t, _ = _hit_spheres(P[lit] + 1e-7 * N[lit], L[lit], centers, radii)
+        vis = np.ones(len(P))
+        vis[lit] = (shadow_t >= dist[lit]).astype(float)
+        irr += falloff * cos * vis
+    rad = rho / np.pi * irr
+    if scene.floor_albedo > 0:
+        # Uniform floor radiance (no shadows) seen by the lower part of each sphere.
+        centre_irr = 0.0
+        for q, wgt in zip(pts, weights, strict=True):
+            if distant:
+                centre_irr += wgt * max(0.0, q[2] / np.linalg.norm(q))
+            else:
+                v = q - np.array([0.0, 0.0, floor_z])
+                centre_irr += wgt * max(0.0, v[2] / np.linalg.norm(v)) / (v @ v)
+        floor_radiance = scene.floor_albedo / np.pi * centre_irr
+        bounce = np.pi * floor_radiance * (1.0 - N[:, 2]) / 2.0
+        rad = rad + np.where(on_sphere, rho / np.pi * bounce, 0.0)
+    rad = rad + ambient
+    return np.where(on_sphere | on_floor, rad, ambient)
+
+
+def write_capture(folder: Path, scene: Scene, lights: list[dict], encoding: str = "exr",
+                  ss: int = 6, ambient: float = 0.0, hints: bool = False,
+                  noise: float = 0.0, seed: int = 0) -> dict:
+    """Render a capture folder (ffls.toml, images/, truth.json); return the truth dict."""
+    folder = Path(folder)
+    (folder / "images").mkdir(parents=True, exist_ok=True)
+    suffix = {"exr": "exr", "png8": "png", "png16": "png"}[encoding]
+    rng = np.random.default_rng(seed)
+    truth_lights = []
+    st = scene.stage
+    for i, light in enumerate(lights):
+        img = render(scene, light, ss=ss, ambient=ambient)
+        if noise:
+            img = img + rng.normal(0, noise, img.shape).astype(np.float32)
+        path = folder / "images" / f"{i:04d}.{suffix}"
+        if encoding == "exr":
+            write_exr(path, img)
+        else:
+            scale = light.get("exposure", 1.0)
+            enc = linear_to_srgb(img * scale)
+            if encoding == "png8":
+                write_png(path, np.round(enc * 255).astype(np.uint8))
+            else:
+                write_png(path, np.round(enc * 65535).astype(np.uint16))
+        if light["type"] == "directional":
+            d = np.asarray(light["direction"], float)
+            pos = None
+        else:
+            pos = np.asarray(light["position"], float)
+            d = pos
+        d = d / np.linalg.norm(d)
+        truth_lights.append({
+            "image": f"images/{i:04d}.{suffix}", "type": light["type"],
+            "direction_stage": d.tolist(),
+            "direction_camera": st.directions_to_camera(d).tolist(),
+            "position_stage": None if pos is None else pos.tolist(),
+            "position_camera": None if pos is None else st.points_to_camera(pos[None])[0].tolist(),
+            "irradiance": light.get("irradiance"),
+        })
+    (folder / "ffls.toml").write_text(scene.manifest(f"images/*.{suffix}",
+                                                     "linear" if encoding == "exr" else "srgb",
+                                                     hints=hints))
+    truth = {
+        "format": "ffls-truth", "version": 1, "K": scene.K.tolist(),
+        "width": scene.width, "height": scene.height, "stage": st.to_dict(),
+        "sphere_radius": scene.radius,
+        "spheres": [{"center_camera": c.tolist(), "center_stage": s.tolist()}
+                    for c, s in zip(scene.centers_camera, scene.centers_stage, strict=True)],
+        "lights": truth_lights,
+    }
+    (folder / "truth.json").write_text(json.dumps(truth, indent=1))
+    return truth
+
+
+def directional(theta: float, phi: float, irradiance: float = 3.0) -> dict:
+    from ffls.conventions import direction_from_angles
+
+    return {"type": "directional", "direction": direction_from_angles(theta, phi),
+            "irradiance": irradiance}
+
+
+def spread_lights(n: int, seed: int = 0, theta_max: float = 75.0) -> list[dict]:
+    """n directional lights spread over the upper hemisphere (golden-angle spiral)."""
+    out = []
+    for i in range(n):
+        z = 1 - (i + 0.5) / n * (1 - np.cos(np.radians(theta_max)))
+        theta = np.degrees(np.arccos(z))
+        phi = (i * 137.508 + 17 * seed) % 360
+        out.append(directional(theta, phi, irradiance=2.0 + (i % 3) * 0.5))
+    return out
