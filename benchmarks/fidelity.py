@@ -54,16 +54,22 @@ def true_lights(root: Path):
                   np.array([e["irradiance"] for e in t["lights"]], float))
 
 
-def estimated_lights(capture, jobs: int):
-    """Lights from `ffls.lights` (None with the reason when it is not available)."""
+def estimated_lights(capture, jobs: int, sphere_albedo: float):
+    """Lights from `ffls.lights` (None with the reason when it is not available).
+
+    The spheres' albedo (0.8 in ``truth.json``) is given to the estimator, as a user would give
+    their spheres' known reflectance: without it the irradiance is in units of ρ = 1 and every
+    relit image comes out 1/0.8 too bright (measured: 25 % relative RMSE from that alone).
+    """
     try:
-        from ffls.lights import estimate_capture_lights
+        from ffls.lights import estimate_capture_lights, params_for_capture
     except ImportError as exc:
         return None, f"ffls.lights not importable ({exc})"
     from ffls.relight import load_lights
 
     try:
-        data = estimate_capture_lights(capture, jobs=jobs)
+        params = params_for_capture(capture, sphere_albedo=sphere_albedo)
+        data = estimate_capture_lights(capture, params=params, jobs=jobs)
     except Exception as exc:  # report, do not hide, a failing estimator
         return None, f"ffls.lights failed: {type(exc).__name__}: {exc}"
     return load_lights(capture, data), None
@@ -87,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     from ffls import envmap as em
     from ffls import relight as rl
     from ffls.capture import load_capture
+    from ffls.coverage import largest_empty_cap
     from ffls.field import build_field
     from ffls.io import read_exr
 
@@ -122,8 +129,12 @@ def main(argv: list[str] | None = None) -> int:
         cap = load_capture(root)
         field = build_field(cap, dtype="float32", cache=True, jobs=args.jobs)
         lt = true_lights(root)
+        used = lt.directions if subset is None else lt.directions[
+            [lt.images.index(name) for name in subset]]
+        _, gap = largest_empty_cap(used, "upper")
         if root not in estimated and not args.no_estimated:
-            estimated[root] = estimated_lights(cap, args.jobs)
+            albedo = json.loads((root / "truth.json").read_text())["sphere_albedo"]
+            estimated[root] = estimated_lights(cap, args.jobs, albedo)
         est, why = estimated.get(root, (None, "skipped (--no-estimated)"))
         for m in maps:
             want, noise = truths[m]
@@ -135,19 +146,19 @@ def main(argv: list[str] | None = None) -> int:
                 r = rl.relight_capture(cap, est, env, field=field, subset=subset)
                 est_err = rel_rmse(r.images[0], want)
                 n_est = len(r.lights.images)
-            rows.append((layout, n, Path(m).stem if "/" in m else m, good, est_err,
+            rows.append((layout, n, gap, Path(m).stem if "/" in m else m, good, est_err,
                          n_est if est is not None else None, control, noise))
     t_total = time.perf_counter() - t0
 
     print(f"relative RMSE vs Mitsuba, {args.width}×{args.height}, photos {args.spp} spp, truth "
           f"{args.truth_spp} spp, direct lighting; renders {t_render:.0f} s, total "
           f"{t_total:.0f} s")
-    print("| light set | N | map | true directions | estimated directions (accepted) | "
-          "map turned 180° (control) | truth noise |")
-    print("|---|---|---|---|---|---|---|")
-    for layout, n, m, good, est_err, n_est, control, noise in rows:
+    print("| light set | N | largest empty cap (radius) | map | true directions | "
+          "estimated by ffls lights (accepted) | map turned 180° (control) | truth noise |")
+    print("|---|---|---|---|---|---|---|---|")
+    for layout, n, gap, m, good, est_err, n_est, control, noise in rows:
         est_txt = "—" if est_err is None else f"{100 * est_err:.1f} % ({n_est})"
-        print(f"| {layout} | {n} | {m} | {100 * good:.1f} % | {est_txt} | "
+        print(f"| {layout} | {n} | {gap:.0f}° | {m} | {100 * good:.1f} % | {est_txt} | "
               f"{100 * control:.1f} % | {100 * noise:.2f} % |")
     for root, (est, why) in estimated.items():
         if est is None:

@@ -18,6 +18,7 @@ weights ≤ 0.1 s.  Run: ``.venv/bin/python benchmarks/speed.py`` (needs ~10 GB 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -77,7 +78,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
     pool = ThreadPoolExecutor(2)
-    print(f"relight speed, {args.pixels / 1e6:.1f} MP, median of {args.repeats}")
+    load = os.getloadavg()[0]
+    print(f"relight speed, {args.pixels / 1e6:.1f} MP, median of {args.repeats} "
+          f"(1-min load average at start {load:.1f} on {os.cpu_count()} cores)")
     print(f"{'N':>5} {'GB f32':>7} {'read s':>8} {'f32 s':>8} {'f32/read':>9} "
           f"{'f16 s':>8} {'f16/f32':>8} {'8 maps 1 pass / 8 passes':>25}")
     rows = []
@@ -117,6 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     t_geo = median_time(lambda: em.layout_geometry("latlong", 512, 1024), 3)
     print(f"weights, 1024×512 map, 500 lights: upper hemisphere {t_w:.3f} s, full sphere "
           f"{t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s)")
+    print(f"1-min load average at the end {os.getloadavg()[0]:.1f}")
     ok = (all(r[4] <= 1.15 for r in rows) and all(r[6] <= 2.0 for r in rows) and t_w <= 0.1)
     print("targets (f32/read ≤ 1.15, f16/f32 ≤ 2, weights ≤ 0.1 s):", "met" if ok else "NOT met")
     return 0

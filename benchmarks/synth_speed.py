@@ -19,29 +19,29 @@ from ffls.synth import layouts, scene
 from ffls.synth import render as synth_render
 
 
-def _time_reuse(mi, light_kind: str, lights, width: int, height: int, spp: int) -> list[float]:
-    placeholder = scene.make_light(light_kind, [0, 0, 1], 2.0, 1.5)
+def _time_methods(mi, kind: str, lights, width: int, height: int,
+                  spp: int) -> tuple[list[float], list[float]]:
+    """Seconds per photo of both methods, interleaved photo by photo (the machine is shared,
+    so alternating keeps slow spells from favouring one method); the first photo is a
+    warm-up for both and not counted."""
+    placeholder = scene.make_light(kind, [0, 0, 1], 2.0, 1.5)
     loaded = mi.load_dict(scene.scene_dict(mi, width, height,
                                            scene.light_emitter_dict(mi, placeholder)))
     params = mi.traverse(loaded)
-    times = []
+    reuse, reload = [], []
     for k, light in enumerate(lights):
         t0 = time.perf_counter()
         scene.update_light(mi, params, light)
         np.array(mi.render(loaded, seed=k, spp=spp))
-        times.append(time.perf_counter() - t0)
-    return times[1:]
-
-
-def _time_reload(mi, lights, width: int, height: int, spp: int) -> list[float]:
-    times = []
-    for k, light in enumerate(lights):
-        t0 = time.perf_counter()
-        loaded = mi.load_dict(scene.scene_dict(mi, width, height,
-                                               scene.light_emitter_dict(mi, light)))
-        np.array(mi.render(loaded, seed=k, spp=spp))
-        times.append(time.perf_counter() - t0)
-    return times[1:]
+        t1 = time.perf_counter()
+        fresh = mi.load_dict(scene.scene_dict(mi, width, height,
+                                              scene.light_emitter_dict(mi, light)))
+        np.array(mi.render(fresh, seed=k, spp=spp))
+        t2 = time.perf_counter()
+        if k:
+            reuse.append(t1 - t0)
+            reload.append(t2 - t1)
+    return reuse, reload
 
 
 def main() -> None:
@@ -61,11 +61,9 @@ def main() -> None:
         for kind in ("directional", "area"):
             lights = [scene.make_light(kind, d, r, 1.5)
                       for d, r in zip(lay.directions, lay.distances, strict=True)]
-            rows.append((variant, kind, "re-light loaded scene",
-                         statistics.median(_time_reuse(mi, kind, lights, width, height,
-                                                       args.spp))))
-            rows.append((variant, kind, "load scene per photo",
-                         statistics.median(_time_reload(mi, lights, width, height, args.spp))))
+            reuse, reload = _time_methods(mi, kind, lights, width, height, args.spp)
+            rows.append((variant, kind, "re-light loaded scene", statistics.median(reuse)))
+            rows.append((variant, kind, "load scene per photo", statistics.median(reload)))
     best = min(r[3] for r in rows)
     print(f"ffls synth per-photo cost, {width}x{height}, {args.spp} spp, "
           f"median of {args.photos} photos")

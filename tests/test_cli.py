@@ -312,42 +312,78 @@ def _entry(lights: dict, image: str) -> dict:
     return next(e for e in lights["lights"] if e["image"] == image)
 
 
-@pytest.mark.slow
-def test_bad_photos_among_good_ones_are_rejected_with_reasons(small_capture, tmp_path):
-    need_command("lights")
-    cap = _copy(small_capture, tmp_path / "cap")
+BAD_PHOTOS = {
+    # name: (what is wrong, words one of which the reason must contain)
+    "images/0003.png": ("truncated", ("corrupt", "truncated", "cannot read", "cannot decode")),
+    "images/0005.png": ("another size", ("size", "80×60", "80x60")),
+    "images/0007.png": ("greyscale", ("grey", "gray", "channel", "colour", "color", "monochrome")),
+    "images/0009.png": ("16-bit", ("16-bit", "bit depth", "bits", "uint16", "8-bit")),
+}
+
+
+@pytest.fixture(scope="module")
+def bad_photo_run(small_capture, tmp_path_factory):
+    """`ffls lights` on the capture with four bad photos among twenty good ones."""
+    if "lights" not in subcommand_names():
+        pytest.skip("`ffls lights` is not written yet")
+    cap = _copy(small_capture, tmp_path_factory.mktemp("bad") / "cap")
     img = cap / "images"
     good = io.read_image(img / "0005.png").pixels
-    # truncated (a copy that stopped), another size, greyscale, 16-bit among 8-bit
-    (img / "0003.png").write_bytes((img / "0003.png").read_bytes()[:900])
+    (img / "0003.png").write_bytes((img / "0003.png").read_bytes()[:900])  # a copy that stopped
     io.write_png(img / "0005.png", good[::2, ::2])
     io.write_png(img / "0007.png", good.mean(axis=2).astype(np.uint8))
     io.write_png(img / "0009.png", good.astype(np.uint16) * 257)
     proc = ffls("lights", cap)
+    return cap, proc
+
+
+@pytest.mark.slow
+def test_lights_goes_on_past_bad_photos(bad_photo_run):
+    cap, proc = bad_photo_run
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert "Traceback" not in proc.stderr
+    assert "Traceback" not in proc.stderr and "error:" not in proc.stderr
     lights = json.loads((cap / "lights.json").read_text())
-    expect = {
-        "images/0003.png": ("corrupt", "truncated", "cannot read", "cannot decode"),
-        "images/0005.png": ("size", "80", "×", "x"),
-        "images/0007.png": ("grey", "gray", "channel", "colour", "color", "monochrome"),
-        "images/0009.png": ("16-bit", "bit depth", "bits", "uint16", "8-bit"),
-    }
-    for name, words in expect.items():
-        e = _entry(lights, name)
-        assert e["status"] == "rejected", (name, e)
-        reason = (e["reason"] or "").lower()
-        assert any(w in reason for w in words), (name, reason)
-        assert "\n" not in reason
-    ok = [e for e in lights["lights"] if e["status"] == "ok"]
-    assert len(ok) >= 16  # the run went on
-    # the report lists each rejected photo with its reason
-    proc = ffls("report", cap, "--no-relight")
-    assert proc.returncode == 0, proc.stderr
-    html = (cap / "report.html").read_text()
-    for name in expect:
-        assert name in html and _entry(lights, name)["reason"].split("(")[0].strip()[:20] in html
-    # and relighting goes on without the rejected photos
+    assert len(lights["lights"]) == 24
+    good = [e for e in lights["lights"] if e["image"] not in BAD_PHOTOS]
+    assert sum(e["status"] == "ok" for e in good) >= 17  # the run went on
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", sorted(BAD_PHOTOS), ids=[v[0] for _, v in
+                                                          sorted(BAD_PHOTOS.items())])
+def test_a_bad_photo_is_rejected_with_its_reason(bad_photo_run, name):
+    cap, proc = bad_photo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    e = _entry(json.loads((cap / "lights.json").read_text()), name)
+    assert e["status"] == "rejected", (BAD_PHOTOS[name][0], e["status"], e["reason"])
+    reason = e["reason"] or ""
+    assert any(w in reason.lower() for w in BAD_PHOTOS[name][1]), reason
+    assert "\n" not in reason
+
+
+@pytest.mark.slow
+def test_the_report_goes_on_and_lists_every_rejected_photo(bad_photo_run, tmp_path):
+    import html as html_lib
+
+    cap, proc = bad_photo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    lights = json.loads((cap / "lights.json").read_text())
+    rejected = [e for e in lights["lights"] if e["status"] == "rejected"]
+    assert rejected
+    out = tmp_path / "report.html"
+    proc = ffls("report", cap, "-o", out, "--envmap", "procedural:overcast", "--subset", "8")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    html = out.read_text()
+    for e in rejected:  # every rejected photo is listed with its reason
+        row = f'<td class="l">{e["image"]}</td><td class="l">{html_lib.escape(e["reason"])}</td>'
+        assert row in html, e
+    assert '<section id="gallery">' in html and '<section id="subset">' in html
+
+
+@pytest.mark.slow
+def test_relight_goes_on_without_the_rejected_photos(bad_photo_run, tmp_path):
+    cap, proc = bad_photo_run
+    assert proc.returncode == 0, proc.stderr[-3000:]
     proc = ffls("relight", cap, "--envmap", "procedural:overcast", "-o", tmp_path / "o.exr")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert io.read_image(tmp_path / "o.exr").shape == (120, 160)

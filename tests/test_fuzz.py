@@ -35,6 +35,9 @@ from ffls.radiometry import load_radiance
 
 CAMPAIGN = int(os.environ.get("FFLS_FUZZ_EXAMPLES", "0"))
 
+# Pillow warns about the damaged TIFF tags it skips while EXIF is read; that is expected here.
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning:PIL")
+
 
 def fuzz_settings(examples: int):
     """Derandomized `examples` runs, or a random campaign of FFLS_FUZZ_EXAMPLES runs."""

@@ -330,7 +330,7 @@ def test_photos_with_different_exif_exposures_agree_after_normalisation(tmp_path
         code = np.round(255 * R.linear_to_srgb(radiance * gain)).astype(np.uint8)
         _jpeg_with_exif(tmp_path / name, code, t, n, iso)
     paths = [tmp_path / s[0] for s in shots]
-    ref = R.common_exposure(paths)
+    ref = R.reference_exposure(paths)
     assert ref == R.Exposure(1 / 60, 8.0, 100.0)  # two of four share it
     base = R.load_radiance(paths[0], "srgb", ref)
     assert base.exposure_scale == 1.0

@@ -345,3 +345,16 @@ def test_report_opens_in_chromium_with_every_image_loaded(capture, maps, tmp_pat
     assert not seen["failed"] and not seen["errors"], (seen["failed"], seen["errors"])
     assert "gallery" in seen["sections"] and "errors" in seen["sections"]
     assert seen["title"].startswith("ffls report")
+
+
+def test_gallery_picture_lays_pairs_out_in_a_grid(maps):
+    from ffls.report.build import relit_gallery_picture
+
+    img = np.full((60, 80, 3), 0.5, np.float32)
+    r = [RelitResult(n, maps[n], img) for n in ("artificial", "windows", "overcast")]
+    pic = relit_gallery_picture(r, height=50, columns=2)
+    pair = 50 + 4 + round(80 * 50 / 60)
+    assert pic.shape == (50 + 16 + 50, 2 * pair + 16, 3)
+    assert tuple(pic[0, 0]) == (255, 255, 255)  # the corner outside the first disc
+    assert np.all(pic[25, 54 + 10] == pic[25, 54 + 11])  # inside the flat relit image
+    assert np.all(pic[66:, pair + 16:] == 255)  # the empty fourth place of the grid

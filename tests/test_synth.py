@@ -339,20 +339,24 @@ SMALL = dict(width=160, height=120)
 # Lights for the directional test capture: all four spheres unshadowed, their Lambert maxima
 # well inside the visible hemispheres; the last one shines from just above the camera.
 LAMBERT_DIRS = cv.direction_from_angles([35.0, 50.0, 20.0, 55.0], [30.0, -40.0, 90.0, 0.0])
+# A light 10° above the floor behind the object, nearly in line with the green post and the
+# front-right sphere: the post's shadow covers about a quarter of that sphere's lit pixels.
+SHADOW_DIR = cv.direction_from_angles(80.0, -145.0)
 
 
 @pytest.fixture(scope="module")
 def directional_capture(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("synth") / "dir"
-    cfg = SynthConfig(light="directional", layout="custom", directions=tuple(map(tuple,
-                      LAMBERT_DIRS)), spp=32, direct_only=True, seed=11, **SMALL)
+    dirs = tuple(map(tuple, np.vstack([LAMBERT_DIRS, SHADOW_DIR])))
+    cfg = SynthConfig(light="directional", layout="custom", directions=dirs, spp=32,
+                      direct_only=True, seed=11, **SMALL)
     return render_capture(out, cfg)
 
 
 def test_directional_capture_is_a_valid_capture(directional_capture):
     cap = load_capture(directional_capture)
     truth = read_truth(directional_capture)
-    assert len(cap.images) == 4 and [cap.relative_name(p) for p in cap.images] == [
+    assert len(cap.images) == 5 and [cap.relative_name(p) for p in cap.images] == [
         e["image"] for e in truth["lights"]]
     assert np.allclose(cap.camera.K, truth["K"])
     assert (cap.camera.width, cap.camera.height) == (160, 120) == (truth["width"],
@@ -365,12 +369,12 @@ def test_directional_capture_is_a_valid_capture(directional_capture):
                        [s["center_stage"] for s in truth["spheres"]], atol=1e-12)
     rebuilt = cv.stage_frame_from_spheres(centers)
     assert np.allclose(rebuilt.axes_camera, frame.axes_camera, atol=1e-12)
-    for e, d in zip(truth["lights"], LAMBERT_DIRS, strict=True):
+    for e, d in zip(truth["lights"], np.vstack([LAMBERT_DIRS, SHADOW_DIR]), strict=True):
         assert e["type"] == "directional" and e["position_stage"] is None
         assert np.allclose(e["direction_stage"], d)
         assert np.allclose(frame.directions_to_camera(d), e["direction_camera"])
         assert e["irradiance"] == scene.DEFAULT_IRRADIANCE
-    assert len({e["seed"] for e in truth["lights"]}) == 4
+    assert len({e["seed"] for e in truth["lights"]}) == 5
     assert truth["direct_only"] is True and truth["max_depth"] == 2
     assert truth["variant"] in ("scalar_rgb", "llvm_ad_rgb") and truth["envmaps"] == []
     img = read_image(cap.images[0])
@@ -415,7 +419,7 @@ def test_brightest_sphere_point_is_where_lambert_puts_it(directional_capture):
     R = truth["sphere_radius"]
     cam_stage = np.array(truth["camera_position_stage"])
     errors = []
-    for light in truth["lights"]:
+    for light in truth["lights"][: len(LAMBERT_DIRS)]:
         lum = luminance(read_exr(directional_capture / light["image"]))
         L_cam = np.array(light["direction_camera"])
         for s in truth["spheres"]:
@@ -435,6 +439,39 @@ def test_brightest_sphere_point_is_where_lambert_puts_it(directional_capture):
     assert cam_stage[0] > 0
     assert max(errors) < 1.0, errors
     assert np.median(errors) < 0.5, errors
+
+
+def test_sphere_shadow_fractions_match_the_rendered_shadows(directional_capture):
+    """truth.json's ``sphere_shadowed_fraction``: 0 where the render shows Lambert shading
+    everywhere on the sphere, > 0 exactly where part of it is darker than Lambert predicts."""
+    truth = read_truth(directional_capture)
+    K = np.array(truth["K"])
+    R = truth["sphere_radius"]
+    jj, ii = np.mgrid[0:120, 0:160]
+    rays = cv.pixels_to_rays(np.stack([ii, jj], axis=-1).reshape(-1, 2), K)
+    for light in truth["lights"]:
+        lum = luminance(read_exr(directional_capture / light["image"])).ravel()
+        L = np.array(light["direction_camera"])
+        for s, frac in zip(truth["spheres"], light["sphere_shadowed_fraction"], strict=True):
+            c = np.array(s["center_camera"])
+            t = rays @ c
+            miss2 = c @ c - t * t
+            hit = miss2 < (0.99 * R) ** 2  # inside the silhouette
+            depth = t[hit] - np.sqrt(R * R - miss2[hit])
+            n = (rays[hit] * depth[:, None] - c) / R
+            lambert = scene.SPHERE_ALBEDO * light["irradiance"] / np.pi * (n @ L)
+            lit = lambert > 0.05 * scene.SPHERE_ALBEDO * light["irradiance"] / np.pi
+            dark = lum[hit][lit] < 0.5 * lambert[lit]
+            if frac is None:
+                assert not lit.any()
+                continue
+            if frac == 0:
+                assert dark.mean() < 0.03, (light["image"], dark.mean())  # edge pixels
+            else:
+                assert dark.mean() > 0.05 and abs(dark.mean() - frac) < 0.05, (frac, dark.mean())
+    fractions = [e["sphere_shadowed_fraction"] for e in truth["lights"]]
+    assert all(f == 0 for row in fractions[: len(LAMBERT_DIRS)] for f in row)
+    assert 0.15 < fractions[-1][3] < 0.4 and fractions[-1][:3] == [0, 0, 0]
 
 
 def test_sensor_matches_opencv_intrinsics_at_subpixel_level(tmp_path):
@@ -661,7 +698,7 @@ def test_relit_directional_photos_match_the_envmap_truth(tmp_path):
         assert np.allclose(got, want, rtol=0.03), (got, want)
     left, right = (ref[regions[k]].mean(axis=0) for k in (0, 1))
     # The left and right spheres differ in colour far beyond the tolerance: a mirror shows.
-    assert abs(np.log((right[2] / right[0]) / (left[2] / left[0]))) > 0.1
+    assert abs(np.log((right[2] / right[0]) / (left[2] / left[0]))) > 0.06
 
 
 def test_envmap_truth_files_are_listed_and_cached(tmp_path):

@@ -87,6 +87,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
     "spheres": {
         "radius": Key(_positive, True, "a positive length in scene units"),
         "circles": Key(_circles, False, "a list of [u, v, r_px] triples"),
+        "albedo": Key(_positive, False, "the spheres' diffuse reflectance, e.g. 0.8"),
     },
     "images": {
         "glob": Key(_string, True, "a glob pattern relative to ffls.toml"),
@@ -134,6 +135,7 @@ class SpheresSpec:
 
     radius: float
     circles: tuple[tuple[float, float, float], ...] | None = None
+    albedo: float | None = None  # diffuse reflectance, for absolute irradiance (ffls lights)
 
 
 @dataclass(frozen=True)
@@ -287,6 +289,7 @@ def load_capture(folder: str | os.PathLike[str], require_images: bool = True) ->
     spheres = SpheresSpec(
         radius=float(sph["radius"]),
         circles=None if circles is None else tuple(tuple(float(v) for v in c) for c in circles),
+        albedo=float(sph["albedo"]) if "albedo" in sph else None,
     )
     st = data.get("stage", {})
     stage = StageSpec(

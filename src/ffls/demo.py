@@ -105,12 +105,10 @@ def run_demo(out_dir: str | os.PathLike[str], config: DemoConfig = DemoConfig(),
     from ffls import io
     from ffls.capture import load_capture
     from ffls.envmap import load_envmap, make_procedural
-    from ffls.field import build_field
-    from ffls.lights import estimate_capture_lights, params_for_capture
+    from ffls.lights import estimate_capture_lights, params_for_capture, prepare_spheres
     from ffls.lightsfile import format_lights_json, read_lights
     from ffls.report import RelitResult, build_report, gather_inputs, relit_gallery_picture
-    from ffls.report.relit import relit_results, subset_result, write_relit
-    from ffls.spheres import detect_spheres_for_capture
+    from ffls.report.relit import accepted_field, relit_results, subset_result, write_relit
     from ffls.synth import SynthConfig, render_capture
     from ffls.synth.scene import SPHERE_ALBEDO
 
@@ -142,14 +140,14 @@ def run_demo(out_dir: str | os.PathLike[str], config: DemoConfig = DemoConfig(),
 
     capture = load_capture(root)
     t = time.perf_counter()
-    # The virtual stage has four spheres (paper §5); saying so keeps the gold ball of the object
-    # from being taken for a fifth.
-    spheres = detect_spheres_for_capture(capture, count=4,
-                                         progress=_stage_progress(progress, "spheres"))
-    # The spheres' albedo is calibration, like their radius: the virtual ones reflect 0.8
-    # (a real capture states it in the manifest when known); ffls.lights assumes 1 otherwise,
-    # which would make every irradiance 20 % low and every relit image 25 % too bright.
-    params = params_for_capture(capture, sphere_albedo=float(SPHERE_ALBEDO))
+    # The spheres' albedo is calibration, like their radius: the virtual ones reflect 0.8.  When
+    # the manifest does not say so, ffls.lights assumes 1, which would make every irradiance
+    # 20 % low and every relit image 25 % too bright.
+    params = (params_for_capture(capture) if capture.spheres.albedo is not None
+              else params_for_capture(capture, sphere_albedo=float(SPHERE_ALBEDO)))
+    # The virtual stage has four spheres (paper §5); saying so keeps the object's gold ball from
+    # being taken for a fifth.
+    spheres = prepare_spheres(capture, params, _stage_progress(progress, "spheres"), count=4)
     lights = estimate_capture_lights(capture, spheres, params, jobs=jobs,
                                      progress=_stage_progress(progress, "lights"))
     text = format_lights_json(lights)
@@ -164,7 +162,7 @@ def run_demo(out_dir: str | os.PathLike[str], config: DemoConfig = DemoConfig(),
     inputs = gather_inputs(capture)
     lights = inputs.lights if inputs.lights is not None else read_lights(capture.lights_path)
     t = time.perf_counter()
-    fld = build_field(capture, jobs=jobs, progress=_stage_progress(progress, "field"))
+    fld = accepted_field(capture, lights, jobs=jobs, progress=_stage_progress(progress, "field"))
     relit = relit_results(capture, lights, envs, inputs.truth, field=fld, jobs=jobs)
     paths = write_relit(out / "relit", relit)
     timings.append((f"relight × {len(envs)}", time.perf_counter() - t))

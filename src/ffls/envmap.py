@@ -100,6 +100,19 @@ class EnvMap:
         on = np.abs(z) <= 1e-12
         return np.where(on, 0.5, (z > 0).astype(np.float64)) * self.valid
 
+    def domain_texels(self, domain: str = "upper") -> tuple[NDArray, NDArray, NDArray]:
+        """The texels of a domain: flat indices (M,), directions (M, 3), solid angles (M,).
+
+        Cached per map (the geometry of a map never changes; `rotated` makes a new map).
+        """
+        cache = self.__dict__.setdefault("_domain_cache", {})
+        if domain not in cache:
+            frac = self.domain_mask(domain).ravel()
+            index = np.flatnonzero(frac > 0)
+            cache[domain] = (index, self.directions.reshape(-1, 3)[index],
+                             self.solid_angles.ravel()[index] * frac[index])
+        return cache[domain]
+
     def texels(self, domain: str = "upper") -> tuple[NDArray, NDArray, NDArray]:
         """The texels of a domain as flat arrays.
 

@@ -96,9 +96,15 @@ class LightsParams:
     max_relative_rms : float — a sphere whose RMS residual exceeds this fraction of its scale
         (and three times the median of the others) is dropped.
     sphere_albedo : float — the spheres' diffuse reflectance ρ, for absolute irradiance.
+    unlit_margin : float or None — None fits every pixel of a sphere; a number keeps only
+        the pixels whose normal has N·L > −margin (the lit side and a band past the
+        terminator).
     calibrate : bool — refine the sphere centres and κ from the shading of several photos.
     calibration_photos : int — how many photos (evenly spread) the calibration uses.
-    calibration_rounds : int — alternations of light estimation and centre refinement.
+    calibration_rounds : int — alternations of light estimation and centre refinement (one
+        suffices: the lights are free per sphere in the refinement).
+    calibration_pixels : int — at most this many pixels per sphere in the refinement (a
+        regular subset; the centre has three unknowns and needs no more).
     """
 
     footprint: str = "box4"
@@ -114,9 +120,11 @@ class LightsParams:
     max_disagreement_deg: float = 3.0
     max_relative_rms: float = 0.03
     sphere_albedo: float = 1.0
+    unlit_margin: float | None = None
     calibrate: bool = True
     calibration_photos: int = 24
-    calibration_rounds: int = 2
+    calibration_rounds: int = 1
+    calibration_pixels: int = 1200
 
     def key(self) -> str:
         """Digest of the parameters (with the code version) for cache keys."""
@@ -371,10 +379,16 @@ def fit_joint(
     K = len(pixels)
     up = np.asarray(up_camera, dtype=np.float64)
     O = np.asarray(origin, dtype=np.float64)
+    d0 = normalize(d0)
     kappa = np.zeros(K) if bounces is None or not params.bounce else np.asarray(bounces, float)
     N_list, OP_list, y_list, F_list, k_list = [], [], [], [], []
     for k, (y, sat, sp) in enumerate(zip(values, saturated, pixels, strict=True)):
         good = np.isfinite(y) & ~np.asarray(sat, bool)
+        if params.unlit_margin is not None:
+            # Only the lit side (and a band past the terminator): the unlit side carries
+            # nothing but the interreflections, which the bounce term models only roughly.
+            to_light = normalize(d0[None] + max(w0, 0.0) * (O - centers[k])[None])[0]
+            good &= sp.mean_normals @ to_light > -params.unlit_margin
         N_list.append(sp.normals[good])
         OP_list.append(O[None, None] - sp.points[good])
         y_list.append(np.asarray(y, np.float64)[good])
@@ -633,6 +647,7 @@ def refine_center(
     up_camera: NDArray,
     params: LightsParams = LightsParams(),
     bounce: float = 0.0,
+    free_lights: bool = True,
 ) -> tuple[FloatArray, float, float]:
     """Refine one sphere's centre (and its floor-bounce κ) from its shading in J photos.
 
@@ -654,6 +669,8 @@ def refine_center(
     directions : (J, 3) unit — start light directions seen from this sphere, camera frame.
     inverse_distances : (J,) — 1/distance of each light from the sphere centre (0: distant).
     up_camera : (3,); bounce : start κ.
+    free_lights : bool — False keeps each photo's light direction as given (then a bias common
+        to all spheres' centres survives: the lights were estimated with them).
 
     Returns
     -------
@@ -682,8 +699,11 @@ def refine_center(
         N = geo.normals                                       # (M, S, 3)
         F = bounce_factor(geo, up)                            # (M,)
         kappa = x[3] if use_k else 0.0
-        t = x[n_glob:].reshape(J, 2)
-        D = normalize(D0 + t[:, :1] * E1 + t[:, 1:] * E2)     # (J, 3)
+        if free_lights:
+            t = x[n_glob:].reshape(J, 2)
+            D = normalize(D0 + t[:, :1] * E1 + t[:, 1:] * E2)  # (J, 3)
+        else:
+            D = D0
         nd = np.einsum("msk,jk->jms", N, D)                   # (J, M, S)
         # Point light at distance 1/w from the centre: v = d − wR N (units of distance).
         nv = nd - wR[:, None, None]
@@ -699,18 +719,20 @@ def refine_center(
         scale = np.maximum(coef[:, 0], 1e-12)
         return ((pred - Y * Wm) / scale[:, None]).ravel()
 
-    sparsity = lil_matrix((J * M, n_glob + 2 * J), dtype=np.int8)
+    n_loc = 2 * J if free_lights else 0
+    sparsity = lil_matrix((J * M, n_glob + n_loc), dtype=np.int8)
     sparsity[:, :n_glob] = 1
-    for j in range(J):
+    for j in range(J if free_lights else 0):
         sparsity[j * M:(j + 1) * M, n_glob + 2 * j:n_glob + 2 * j + 2] = 1
-    x0 = np.zeros(n_glob + 2 * J)
+    x0 = np.zeros(n_glob + n_loc)
     lo = np.full_like(x0, -np.inf)
     hi = np.full_like(x0, np.inf)
     lo[:3], hi[:3] = -0.5, 0.5  # the centre moves by less than half a radius
     if use_k:
         x0[3] = min(max(bounce, 0.0), params.max_bounce)
         lo[3], hi[3] = 0.0, params.max_bounce
-    res = least_squares(evaluate, x0, jac_sparsity=sparsity.tocsr(), bounds=(lo, hi),
+    res = least_squares(evaluate, x0, jac_sparsity=sparsity.tocsr() if free_lights else None,
+                        bounds=(lo, hi),
                         method="trf", loss="soft_l1", f_scale=0.02, x_scale="jac",
                         xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=60)
     r = res.fun.reshape(J, M)
@@ -767,12 +789,14 @@ def calibrate_spheres(
             if progress:
                 progress(step, steps)
         new_spheres = []
-        for k, (sph, sp) in enumerate(zip(current.spheres, pixels, strict=True)):
+        for k, (sph, sp_all) in enumerate(zip(current.spheres, pixels, strict=True)):
+            stride = int(np.ceil(len(sp_all) / max(params.calibration_pixels, 1)))
+            sp = sp_all.subset(np.arange(0, len(sp_all), stride))
             rows = []
             for (rad, sat), e in zip(photos, entries, strict=True):
                 if not e.ok or not e.per_sphere[k]["used"]:
                     continue
-                if e.per_sphere[k]["lit_pixels"] < 0.2 * len(sp):
+                if e.per_sphere[k]["lit_pixels"] < 0.2 * len(sp_all):
                     continue
                 d = np.asarray(e.direction_camera)
                 if e.position_camera is not None:
@@ -882,6 +906,88 @@ def estimate_photo_light(
         return _rejected(name, f"light estimation failed ({exc})")
 
 
+def prepare_spheres(
+    capture,
+    params: LightsParams | None = None,
+    progress: ProgressCallback | None = None,
+    use_cache: bool = True,
+    count: int | None = None,
+) -> SpheresResult:
+    """The capture's spheres, detected (eq. (1)) and calibrated from the shading, cached.
+
+    Reads up to ``params.calibration_photos`` photos (evenly spread) for the calibration; a
+    photo that cannot be read is skipped.  The result is cached in ``.ffls-cache/lights``,
+    keyed by the detection and the parameters.
+
+    Parameters
+    ----------
+    capture : ffls.capture.Capture
+    progress : callable(done, total), optional — over detection and calibration.
+    count : int, optional — keep at most this many detected spheres.
+    """
+    from ffls.io import write_json_atomic
+    from ffls.radiometry import load_radiance
+
+    params = params or params_for_capture(capture)
+
+    def detect_progress(done: int, total: int) -> None:
+        if progress:
+            progress(done, 2 * total)
+
+    spheres = detect_spheres_for_capture(capture, detect_progress, use_cache=use_cache,
+                                         count=count)
+    if not params.calibrate:
+        return spheres
+    cache_file = None
+    if use_cache:
+        key = hashlib.sha256(f"{spheres.key()}|{params.key()}|{_photos_digest(capture)}"
+                             .encode()).hexdigest()[:24]
+        cache_file = capture.cache_dir / "lights" / f"calibrated-{key}.json"
+        if cache_file.is_file():
+            try:
+                cached = SpheresResult.from_dict(json.loads(cache_file.read_text()))
+                cached.percentile = spheres.percentile
+                return cached
+            except (ValueError, KeyError, TypeError):
+                pass
+    paths = list(capture.photos_for_spheres)
+    n = len(paths)
+    pick = sorted(set(np.linspace(0, n - 1, min(n, params.calibration_photos))
+                      .round().astype(int).tolist()))
+    photos = []
+    for p in pick:
+        try:
+            lin = load_radiance(paths[p], capture.camera.response)
+        except FflsError:
+            continue
+        if lin.radiance.shape[:2] == tuple(spheres.shape):
+            photos.append((lin.radiance, lin.saturated))
+    if len(photos) >= 3:
+        def cal_progress(done: int, total: int) -> None:
+            if progress:
+                progress(total + done, 2 * total)
+
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            spheres = calibrate_spheres(spheres, photos, params, cal_progress,
+                                        capture.stage.origin, capture.stage.up)
+    if cache_file is not None:
+        write_json_atomic(cache_file, spheres.to_dict())
+    return spheres
+
+
+def _photos_digest(capture) -> str:
+    h = hashlib.sha256()
+    for p in capture.photos_for_spheres:
+        try:
+            st = p.stat()
+            h.update(f"{capture.relative_name(p)}:{st.st_size}:{st.st_mtime_ns}\n".encode())
+        except OSError:
+            h.update(f"{p}:missing\n".encode())
+    return h.hexdigest()
+
+
 def params_for_capture(capture, **overrides: Any) -> LightsParams:
     """Default `LightsParams` for a capture (its sphere albedo when the manifest gives one)."""
     albedo = getattr(capture.spheres, "albedo", None)
@@ -945,7 +1051,7 @@ def estimate_capture_lights(
     Parameters
     ----------
     capture : ffls.capture.Capture
-    spheres : SpheresResult, optional — default `detect_spheres_for_capture`.
+    spheres : SpheresResult, optional — default `prepare_spheres`.
     jobs : int — worker processes.
     progress : callable(done, total), optional.
 
@@ -958,7 +1064,7 @@ def estimate_capture_lights(
     from ffls.io import write_json_atomic
 
     params = params or params_for_capture(capture)
-    spheres = spheres or detect_spheres_for_capture(capture)
+    spheres = spheres or prepare_spheres(capture, params, use_cache=use_cache)
     photos = list(capture.images)
     sphere_photos = list(capture.photos_for_spheres)
     if len(sphere_photos) != len(photos):

@@ -319,6 +319,12 @@ def entry_from_dict(e: Any, stage: StageFrame | None = None, source: Path | None
     status = e.get("status", STATUS_OK)
     if status not in (STATUS_OK, STATUS_REJECTED):
         raise LightsFileError(f"{where} \"status\" must be \"ok\" or \"rejected\"", p)
+    # Found by tests/test_fuzz.py: a non-list per_sphere raised TypeError, a non-text reason
+    # broke the report.
+    if not isinstance(e.get("per_sphere") or [], list):
+        raise LightsFileError(f"{where} \"per_sphere\" must be a list", p)
+    if not isinstance(e.get("reason"), str | None):
+        raise LightsFileError(f"{where} \"reason\" must be text or null", p)
     entry = LightEntry(
         image=image,
         status=status,

@@ -385,7 +385,7 @@ def photo_exposure(path: str | os.PathLike[str]) -> Exposure:
     return Exposure.from_metadata(read_exif(p))
 
 
-def common_exposure(paths: Sequence[str | os.PathLike[str]]) -> Exposure | None:
+def reference_exposure(paths: Sequence[str | os.PathLike[str]]) -> Exposure | None:
     """The exposure most photos of a capture share (ties: the first seen), or None if unknown.
 
     Normalising to the most common exposure leaves most photos untouched and keeps the capture's
@@ -470,7 +470,7 @@ def load_radiance(path: str | os.PathLike[str],
     ----------
     path : the photo (PNG, JPEG, TIFF 8/16-bit or float, EXR, HDR, PFM, camera RAW).
     response : see `linearize` — typically ``capture.camera.response``.
-    reference_exposure : Exposure, optional — typically ``common_exposure(capture.images)``,
+    reference_exposure : Exposure, optional — typically ``reference_exposure(capture.images)``,
         computed once per capture.
 
     Raises
@@ -585,18 +585,22 @@ def select_samples(stack: NDArray[Any], count: int = 4000, seed: int = 0,
 
     Z = np.asarray(stack)
     n, h, w = Z.shape[:3]
-    grey = Z.astype(np.float32).mean(axis=-1)  # (N, H, W)
+    kernel = np.ones((3, 3), np.uint8)
     rough = np.zeros((h, w), dtype=np.float32)
-    # Local spread relative to what the codes allow: max − min in a 3 × 3 window.
+    bright = np.zeros((h, w), dtype=np.float32)
+    monotone = np.ones((h, w), dtype=bool)
+    previous = None
     for j in range(n):
-        img = grey[j]
-        spread = cv2.dilate(img, np.ones((3, 3), np.uint8)) - cv2.erode(img, np.ones((3, 3),
-                                                                                  np.uint8))
-        rough = np.maximum(rough, spread)
+        img = Z[j].astype(np.float32)
+        grey = img.mean(axis=-1)
+        # Local spread: max − min over a 3 × 3 window, in any exposure.
+        rough = np.maximum(rough, cv2.dilate(grey, kernel) - cv2.erode(grey, kernel))
+        bright += grey
+        if previous is not None:  # a longer exposure never gives a lower code (± noise)
+            monotone &= np.all(img >= previous - 2.0, axis=-1)
+        previous = img
     smooth = rough <= max(np.percentile(rough, 40), 2.0)
-    diffs = np.diff(Z.astype(np.int32), axis=0)  # later (longer) minus earlier
-    monotone = np.all(diffs >= -2, axis=(0, 3))
-    bright = Z.reshape(n, h * w, -1).astype(np.int64).sum(axis=(0, 2))
+    bright = bright.ravel()
     candidates = np.flatnonzero((smooth & monotone).ravel())
     if candidates.size < count // 4:  # very textured stacks: fall back to monotone pixels only
         candidates = np.flatnonzero(monotone.ravel())
@@ -670,12 +674,16 @@ def recover_response(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
         flat = stack.reshape(stack.shape[0], -1, stack.shape[-1])
         pix = select_samples(stack, count=samples, seed=seed, levels=levels)
         columns, ranges = [], []
-        for c in range(stack.shape[-1]):
-            Z = flat[:, pix, c].T
-            g_c = solve_response(Z, np.log(times), smoothness, levels=levels)
-            lo, hi = measured_range(Z, levels)
-            columns.append(extrapolate_unmeasured(g_c, lo, hi))
-            ranges.append((lo, hi))
+        from threadpoolctl import threadpool_limits
+
+        # 256 × 256 solves: BLAS threads only add overhead (and contention on a busy machine)
+        with threadpool_limits(1):
+            for c in range(stack.shape[-1]):
+                Z = flat[:, pix, c].T
+                g_c = solve_response(Z, np.log(times), smoothness, levels=levels)
+                lo, hi = measured_range(Z, levels)
+                columns.append(extrapolate_unmeasured(g_c, lo, hi))
+                ranges.append((lo, hi))
         g = np.stack(columns, axis=1)
         measured = np.asarray(ranges, dtype=np.int64)
         info = {"method": "ffls-debevec", "samples": int(pix.size), "smoothness": smoothness}
@@ -726,7 +734,8 @@ def extrapolate_unmeasured(g: ArrayLike, lo: int, hi: int, span: int = 8
 def merge_exposures(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
                     response: str | os.PathLike[str] | ResponseCurve = "linear",
                     method: str = "ffls", progress: ProgressCallback | None = None,
-                    ) -> LinearImage:
+                    weighting: str = "noise", cross_clip_weight: float = CROSS_CLIP_WEIGHT,
+                    trust_unmeasured: bool = False) -> LinearImage:
     """Merge an exposure stack into one radiance map.
 
     ``ln E = Σ_j w(Z_j)(g(Z_j) − ln Δt_j) / Σ_j w(Z_j)`` (Debevec & Malik eq. 6), with three
@@ -745,6 +754,7 @@ def merge_exposures(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
     * a pixel left without any measurement takes the shortest exposure (if clipped everywhere)
       or the longest (if black everywhere) and is marked saturated.
 
+    Codes outside the range the calibration observed (`ResponseCurve.measured`) get no weight.
     ``method="opencv"`` runs ``createMergeDebevec`` instead (for comparison).
 
     Parameters
@@ -752,6 +762,11 @@ def merge_exposures(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
     images : N arrays (H, W, 3) integer codes.
     exposure_times : (N,) seconds.
     response : see `linearize`.
+    weighting : ``"noise"`` (hat / g'², default) or ``"hat"`` (Debevec & Malik's eq. 4 alone).
+    cross_clip_weight : float — weight factor of an exposure where another channel is clipped
+        (1: channels independent, 0: such exposures dropped).
+    trust_unmeasured : bool — give codes outside the measured range their weight anyway.
+    (The last three exist to measure what each change brings: ``benchmarks/response.py``.)
 
     Returns
     -------
@@ -782,14 +797,19 @@ def merge_exposures(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
     # Weight per code: hat / slope, both on the code scale of the photos.
     hat = hat_weights(levels)
     slope = np.gradient(table, axis=0)
-    if curve.measured is not None:
+    if weighting not in ("noise", "hat"):
+        raise ValueError(f"unknown weighting {weighting!r}")
+    if curve.measured is not None and not trust_unmeasured:
         # Codes the calibration never saw are no measurement (on the photos' code scale).
         codes = np.arange(levels)[:, None] * (curve.levels - 1) / (levels - 1)
         inside = (codes >= curve.measured[:, 0]) & (codes <= curve.measured[:, 1])
     else:
         inside = np.ones((levels, 3), dtype=bool)
     typical = np.median(slope[inside & (hat[:, None] > 0)]) if np.any(inside) else 1.0
-    weight = hat[:, None] / np.maximum(slope, 0.1 * typical) ** 2
+    if weighting == "noise":
+        weight = hat[:, None] / np.maximum(slope, 0.1 * typical) ** 2
+    else:
+        weight = np.repeat(hat[:, None], 3, axis=1)
     weight[~inside] = 0.0
     sat_code = int(math.ceil(curve.saturation_fraction() * white))
     weight[sat_code:] = 0.0
@@ -797,16 +817,20 @@ def merge_exposures(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
     h, w = first.shape[:2]
     num = np.zeros((h, w, 3))
     den = np.zeros((h, w, 3))
+    table_flat, weight_flat = table.ravel(), weight.ravel()
+    channel = np.arange(3)
     order = np.argsort(times)
     shortest = longest = None
     for k, j in enumerate(order):
-        z = np.asarray(images[j]).astype(np.int64)
-        if z.shape != first.shape:
+        raw = np.asarray(images[j])
+        if raw.shape != first.shape:
             raise ValueError("all images of a stack must have the same shape")
-        clipped = np.any(z >= sat_code, axis=-1) | np.any(z <= 0, axis=-1)
-        lnE = np.stack([table[z[..., c], c] for c in range(3)], axis=-1) - math.log(times[j])
-        wz = np.stack([weight[z[..., c], c] for c in range(3)], axis=-1)
-        wz[clipped] *= CROSS_CLIP_WEIGHT
+        clipped = (raw.max(axis=-1) >= sat_code) | (raw.min(axis=-1) <= 0)
+        z = raw.astype(np.int64)
+        flat = z * 3 + channel  # one lookup for all channels: tables are (codes, 3)
+        lnE = table_flat[flat] - math.log(times[j])
+        wz = weight_flat[flat]
+        wz[clipped] *= cross_clip_weight
         num += wz * lnE
         den += wz
         if k == 0:

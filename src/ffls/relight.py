@@ -104,6 +104,8 @@ def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDAr
     offset = [field.offset * ws[:, :, c].sum(axis=1) for c in range(3)]  # (K,) per channel
     local = threading.local()
     data = field.data
+    if isinstance(data, np.memmap):  # a plain view: slicing a memmap subclass costs per block
+        data = np.ndarray(data.shape, data.dtype, buffer=data)
 
     def job(task: tuple[int, int]) -> None:
         c, p0 = task

@@ -312,6 +312,10 @@ def find_circles(
     scored = [(circle_score(image, c)["score"], c) for c in refined]
     scored = [(s, c) for s, c in scored if s >= min_score]
     scored.sort(key=lambda sc: -sc[0])
+    # A white sphere seen all round is the cleanest disc in the picture; anything much less
+    # clean (a round part of the object, a highlight) is not one of them.
+    if scored:
+        scored = [(s, c) for s, c in scored if s >= 0.6 * scored[0][0]]
     kept: list[tuple[float, tuple[float, float, float]]] = []
     for s, c in scored:
         if all(np.hypot(c[0] - k[0], c[1] - k[1]) > 0.8 * (c[2] + k[2]) for _, k in kept):
@@ -575,6 +579,12 @@ class SpherePixels:
     weights: FloatArray
     cos_view: FloatArray
 
+    def subset(self, index: NDArray) -> SpherePixels:
+        """The pixels at `index` (an integer array or boolean mask)."""
+        return SpherePixels(self.rows[index], self.cols[index], self.rays[index],
+                            self.normals[index], self.points[index], self.weights,
+                            self.cos_view[index])
+
     def moved(self, center: ArrayLike, radius: float) -> SpherePixels:
         """The same pixels and sub-rays on a sphere moved to `center` (for centre refinement;
         every sub-ray must still hit it)."""
@@ -648,7 +658,8 @@ def sphere_pixels(
     keep = cos_min >= min_cos_view
     return SpherePixels(
         rows=jj[keep].astype(np.intp), cols=ii[keep].astype(np.intp),
-        rays=rays.reshape(-1, S, 3)[keep], normals=normals.reshape(-1, S, 3)[keep], points=pts.reshape(-1, S, 3)[keep],
+        rays=rays.reshape(-1, S, 3)[keep], normals=normals.reshape(-1, S, 3)[keep],
+        points=pts.reshape(-1, S, 3)[keep],
         weights=np.asarray(footprint.weights, dtype=np.float64), cos_view=cos_min[keep],
     )
 
@@ -832,6 +843,10 @@ def detect_spheres(
                 raise CaptureError(f"no clean silhouette at the hinted circle {list(c)}") from None
     if not spheres:
         raise CaptureError("no sphere silhouette could be fitted")
+    if not hints and len(spheres) > 1:
+        # A silhouette that is not a circle (part of the object) fits a sphere badly.
+        ref = float(np.median([s.edge_residual_px for s in spheres]))
+        spheres = [s for s in spheres if s.edge_residual_px <= max(0.25, 4.0 * ref)]
     spheres.sort(key=lambda s: (round(s.circle_px[1] / max(s.circle_px[2], 1.0)), s.circle_px[0]))
     centers = np.array([s.center for s in spheres])
     stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
@@ -897,8 +912,12 @@ def detect_spheres_for_capture(
         cache_file = capture.cache_dir / "lights" / f"spheres-{key[:24]}.json"
         if cache_file.is_file():
             try:
-                return SpheresResult.from_dict(json.loads(cache_file.read_text()))
-            except (ValueError, KeyError, TypeError):
+                result = SpheresResult.from_dict(json.loads(cache_file.read_text()))
+                pct_file = cache_file.with_suffix(".npy")
+                if pct_file.is_file():
+                    result.percentile = np.load(pct_file)
+                return result
+            except (ValueError, KeyError, TypeError, OSError):
                 pass
 
     def load(p: Path) -> NDArray:
@@ -911,8 +930,11 @@ def detect_spheres_for_capture(
         stage_origin=capture.stage.origin, stage_up=capture.stage.up,
     )
     if cache_file is not None:
-        from ffls.io import write_json_atomic
+        from ffls.io import atomic_path, write_json_atomic
 
+        with atomic_path(cache_file.with_suffix(".npy")) as tmp:
+            with open(tmp, "wb") as fh:
+                np.save(fh, pct)
         write_json_atomic(cache_file, result.to_dict())
     return result
 

@@ -89,20 +89,17 @@ def assign_texels(light_directions: ArrayLike, env: EnvMap, domain: str = "upper
     if domain not in DOMAINS:
         raise ValueError(f"domain must be one of {DOMAINS}, got {domain!r}")
     lights = _unit_lights(light_directions)
-    frac = env.domain_mask(domain).ravel()
-    texel_index = np.flatnonzero(frac > 0)
-    dirs = env.directions.reshape(-1, 3)[texel_index]
+    texel_index, dirs, omega = env.domain_texels(domain)
     _, labels = cKDTree(lights).query(dirs, k=1, workers=-1)
-    omega = env.solid_angles.ravel()[texel_index] * frac[texel_index]
     return Assignment(labels.astype(np.int64), texel_index, omega, len(lights), env.shape)
 
 
 def integrate(assignment: Assignment, env: EnvMap) -> NDArray[np.float64]:
     """(N, 3) float64 — ∫ L dΩ over each cell, per RGB channel (radiance × sr)."""
-    values = env.pixels.reshape(-1, 3)[assignment.texel_index].astype(np.float64)
-    values *= assignment.solid_angles[:, None]
-    return np.stack([np.bincount(assignment.labels, weights=values[:, c],
-                                 minlength=assignment.n_lights) for c in range(3)], axis=1)
+    values = env.pixels.reshape(-1, 3)[assignment.texel_index]
+    return np.stack([np.bincount(assignment.labels, minlength=assignment.n_lights,
+                                 weights=values[:, c] * assignment.solid_angles)
+                     for c in range(3)], axis=1)
 
 
 def voronoi_weights(light_directions: ArrayLike, env: EnvMap,

@@ -67,12 +67,12 @@ def run(args: argparse.Namespace) -> int:
         if not names:
             inputs.notes.append("No photo has a usable light direction: nothing to relight.")
         else:
-            from ffls.field import build_field
+            from ffls.report.relit import accepted_field
 
             envs = [load_envmap(m) for m in (args.envmap or _default_maps(inputs))]
             t = time.perf_counter()
-            fld = build_field(inputs.capture, jobs=common.jobs(args),
-                              progress=common.progress(args, "field"))
+            fld = accepted_field(inputs.capture, inputs.lights, jobs=common.jobs(args),
+                                 progress=common.progress(args, "field"))
             inputs.timings.append(("reflectance field", time.perf_counter() - t))
             t = time.perf_counter()
             inputs.relit = relit_results(inputs.capture, inputs.lights, envs, inputs.truth,

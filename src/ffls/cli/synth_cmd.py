@@ -37,7 +37,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--light", choices=LIGHT_TYPES, default="directional",
                    help="light type: directional, point, or area (a 10 cm square facing the "
                         "scene) (default: directional)")
-    p.add_argument("--layout", nargs="+", default=["grid"], metavar="NAME [N]",
+    p.add_argument("--layout", nargs="+", default=["grid"], metavar="LAYOUT",
                    help="light layout: 'grid' (table 1: θ 0–70° × φ 0–180°, 80 photos), "
                         "'fibonacci N' (uniform over the hemisphere) or 'handheld N' (a "
                         "hand-held path, 1.4–2.5 m, elevations 10–80°, with gaps) "
@@ -73,6 +73,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _layout(values: list[str]) -> tuple[str, int | None]:
+    if len(values) > 2:
+        raise UsageError(f"--layout takes a name and at most a count, got {' '.join(values)!r} "
+                         "(put OUT before --layout)")
     name = values[0]
     if name not in ("grid", "fibonacci", "handheld"):
         raise UsageError(f"--layout must be grid, fibonacci N or handheld N, got {name!r}")

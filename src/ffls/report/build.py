@@ -543,12 +543,26 @@ def build_report(inputs: ReportInputs, out: str | os.PathLike[str] | None = None
     return path
 
 
-def relit_gallery_picture(relit: Sequence[RelitResult], height: int = 160) -> NDArray[np.uint8]:
-    """One picture of figure 11 for a README: each map's disc beside its relit result."""
+def relit_gallery_picture(relit: Sequence[RelitResult], height: int = 200,
+                          columns: int = 2) -> NDArray[np.uint8]:
+    """Figure 11 as one picture (for a README): each map's disc beside its relit result, in a
+    grid of `columns` pairs per row.
+
+    Returns
+    -------
+    (H, W, 3) uint8
+    """
     tiles = []
     for r in relit:
         ref = r.truth if r.truth is not None else r.image
         img = fg.tonemap(r.image, fg.display_scale(ref))
         disc = env_disc_picture(r.env, size=height)
-        tiles.append(fg.side_by_side([disc, fg.resize_nearest(img, height)], gap=2))
-    return fg.side_by_side(tiles, gap=12)
+        tiles.append(fg.side_by_side([disc, fg.resize_to_height(img, height)], gap=4))
+    if not tiles:
+        return np.full((height, height, 3), 255, np.uint8)
+    rows = [fg.side_by_side(tiles[k:k + columns], gap=16) for k in range(0, len(tiles), columns)]
+    width = max(r.shape[1] for r in rows)
+    out = np.full((len(rows) * height + 16 * (len(rows) - 1), width, 3), 255, np.uint8)
+    for k, row in enumerate(rows):
+        out[k * (height + 16): k * (height + 16) + height, : row.shape[1]] = row
+    return out

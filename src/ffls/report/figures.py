@@ -129,13 +129,15 @@ def side_by_side(images: Sequence[NDArray[np.uint8]], gap: int = 4) -> NDArray[n
     return out
 
 
-def resize_nearest(image: NDArray, height: int) -> NDArray:
-    """Scale an image to `height` rows by nearest-neighbour sampling (keeps aspect)."""
+def resize_to_height(image: NDArray, height: int) -> NDArray:
+    """Scale an image to `height` rows, keeping its aspect: area-averaged when shrinking (no
+    aliasing), nearest-neighbour when enlarging (pixels stay visible)."""
+    import cv2
+
     h, w = image.shape[:2]
     width = max(1, round(w * height / h))
-    rows = np.minimum(((np.arange(height) + 0.5) * h / height).astype(int), h - 1)
-    cols = np.minimum(((np.arange(width) + 0.5) * w / width).astype(int), w - 1)
-    return image[rows][:, cols]
+    interp = cv2.INTER_AREA if height < h else cv2.INTER_NEAREST
+    return cv2.resize(np.ascontiguousarray(image), (width, height), interpolation=interp)
 
 
 def png_bytes(image: NDArray[np.uint8]) -> bytes:

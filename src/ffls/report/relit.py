@@ -56,6 +56,23 @@ def map_label(env: Any) -> str:
     return Path(src).stem or src
 
 
+def accepted_field(capture: Any, lights: Any, jobs: int = 1,
+                   progress: ProgressCallback | None = None) -> Any:
+    """The reflectance field of the photos `lights` accepts (`ffls.field.build_field`, cached).
+
+    A rejected photo may be unreadable or of another size; leaving it out of the field lets the
+    report and the demo go on, as ``lights.json`` already did.
+    """
+    from dataclasses import replace
+
+    from ffls.field import build_field
+    from ffls.relight import load_lights
+
+    keep = set(load_lights(capture, lights).images)
+    photos = tuple(p for p in capture.images if capture.relative_name(p) in keep)
+    return build_field(replace(capture, images=photos), jobs=jobs, progress=progress)
+
+
 def relit_results(capture: Any, lights: Any, envs: Sequence[Any], truth: dict | None = None,
                   field: Any = None, jobs: int = 1,
                   progress: ProgressCallback | None = None) -> list[RelitResult]:

@@ -139,55 +139,37 @@ def latlong_upper_integral(latlong: NDArray) -> NDArray[np.float64]:
 
 
 def load_latlong(source: str | os.PathLike[str]) -> tuple[NDArray[np.float32], str]:
-    """Read an environment map as an ffls lat-long array.
+    """Read an environment map as an ffls lat-long array, exactly as `ffls.envmap` reads it.
 
     Parameters
     ----------
-    source : a lat-long ``.hdr`` / ``.exr`` / ``.pfm`` file (2:1); any other layout that
-        `ffls.envmap` reads (angular probe, mirror ball, cube cross or a folder of six faces);
-        or ``procedural:NAME`` for one of `ffls.envmap`'s procedural maps.
+    source : anything `ffls.envmap.load_envmap` takes — a lat-long ``.hdr`` / ``.exr`` /
+        ``.pfm`` file, another layout (angular probe, mirror ball, cube cross, a folder of six
+        faces; resampled to lat-long by `ffls.envmap.EnvMap.to_latlong`), or
+        ``procedural:NAME``.
 
     Returns
     -------
     pixels : (H, W, 3) float32 — linear radiance, ffls lat-long convention.
-    name : str — the absolute path, or the ``procedural:NAME`` string.
+    name : str — the absolute path, or the ``procedural:NAME`` string (what ``truth.json``
+        records as ``source``, and what `ffls.envmap.load_envmap` reads back).
 
     Raises
     ------
     ImageReadError
         Unreadable file, non-finite or negative values, or a layout that cannot be read.
     """
+    from ffls import envmap as ffls_envmap
+
     text = str(source)
     if text.startswith(PROCEDURAL_PREFIX):
-        try:
-            from ffls import envmap as ffls_envmap
-        except ImportError:  # pragma: no cover - the module ships with ffls
-            raise ImageReadError("procedural maps need ffls.envmap", text) from None
-        name = text[len(PROCEDURAL_PREFIX):]
-        try:
-            return ffls_envmap.make_procedural(name, 512), text
-        except ValueError as exc:
-            raise ImageReadError(str(exc), text) from None
-    path = Path(source).resolve()
-    if path.is_file():
-        from ffls.io import read_image
-
-        decoded = read_image(path)
-        pixels = decoded.pixels
-        h, w = pixels.shape[:2]
-        if decoded.linear and w == 2 * h:
-            a = np.asarray(pixels, dtype=np.float32)
-            if not np.all(np.isfinite(a)) or np.any(a < 0):
-                raise ImageReadError("environment map holds NaN, Inf or negative values", path)
-            return a, str(path)
-    elif not path.is_dir():
-        raise ImageReadError("file not found", path)
-    try:
-        from ffls import envmap as ffls_envmap
-    except ImportError:  # pragma: no cover
-        raise ImageReadError("not a 2:1 lat-long HDR map (other layouts need ffls.envmap)",
-                             path) from None
-    env = ffls_envmap.read_envmap(path)
-    if env.layout != "latlong":
+        name = text
+    else:
+        path = Path(source).resolve()
+        if not path.exists():
+            raise ImageReadError("file not found", path)
+        name = str(path)
+    env = ffls_envmap.load_envmap(name)
+    if env.layout != "latlong" or env.rotation_deg:
         env = env.to_latlong()
-    return np.asarray(env.pixels, dtype=np.float32), str(path)
+    return np.ascontiguousarray(env.pixels, dtype=np.float32), name

@@ -123,21 +123,26 @@ def handheld_layout(count: int, seed: int = 0) -> tuple[NDArray[np.float64], NDA
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x48414E44]))
     dense = max(64 * count, 4096)
     t = np.linspace(0.0, 1.0, dense)
-    turns = rng.uniform(1.6, 2.4) * rng.choice([-1.0, 1.0])
-    phi0 = rng.uniform(0.0, 360.0)
-    phi = phi0 + 360.0 * turns * t + 25.0 * _smooth_noise(rng, t, (1.0, 6.0))
-    # tanh keeps elevation and distance smoothly inside their bounds.
+    # Walking round the table two and a half to three and a half times, now faster, now
+    # slower (a smooth warp of time), either way round.
+    turns = rng.uniform(2.5, 3.5) * rng.choice([-1.0, 1.0])
+    warp = t + 0.04 * _smooth_noise(rng, t, (1.0, 4.0)) * np.sin(np.pi * t)
+    phi = rng.uniform(0.0, 360.0) + 360.0 * turns * warp + 12.0 * _smooth_noise(rng, t, (3.0, 12.0))
+    # The lamp's height sweeps slowly up and down with a wobble; tanh keeps elevation and
+    # distance smoothly inside their bounds.
     lo, hi = HANDHELD_ELEVATION_DEG
-    elev = (lo + hi) / 2 + (hi - lo) / 2 * np.tanh(0.9 * _smooth_noise(rng, t, (1.5, 9.0)))
+    sweep = np.sin(2 * np.pi * rng.uniform(0.6, 1.2) * t + rng.uniform(0, 2 * np.pi))
+    elev_z = 1.1 * sweep + 0.45 * _smooth_noise(rng, t, (4.0, 14.0))
+    elev = (lo + hi) / 2 + (hi - lo) / 2 * np.tanh(elev_z)
     dlo, dhi = HANDHELD_DISTANCE_M
-    dist = (dlo + dhi) / 2 + (dhi - dlo) / 2 * np.tanh(0.9 * _smooth_noise(rng, t, (1.0, 5.0)))
+    dist = (dlo + dhi) / 2 + (dhi - dlo) / 2 * np.tanh(0.9 * _smooth_noise(rng, t, (1.0, 6.0)))
     phi_wrapped = (phi + 180.0) % 360.0 - 180.0
     allowed = ~((np.abs(phi_wrapped) < HANDHELD_FRONT_GAP[0]) & (elev < HANDHELD_FRONT_GAP[1]))
     usable = np.flatnonzero(allowed)
     if usable.size < count:
         usable = np.arange(dense)
     # Shutter times: irregular intervals and, now and then, a long pause (a gap in the path).
-    intervals = rng.gamma(2.0, 1.0, count) * np.where(rng.random(count) < 0.07, 8.0, 1.0)
+    intervals = rng.gamma(2.0, 1.0, count) * np.where(rng.random(count) < 0.04, 6.0, 1.0)
     times = np.cumsum(intervals)
     times = (times - times[0]) / max(float(times[-1] - times[0]), 1e-12)
     # Strictly increasing sample indices: no two photos at exactly the same place.

@@ -205,22 +205,28 @@ def _sidecar(root: Path, name: str) -> Path:
     return root / CACHE_DIR_NAME / CACHE_SUBDIR / f"{name}.json"
 
 
-def _is_cached(root: Path, name: str, key: str) -> bool:
+def _cached(root: Path, name: str, key: str) -> dict[str, Any] | None:
+    """The sidecar of a reusable image (same key, file unchanged since written), else None."""
     image = root / name
     side = _sidecar(root, name)
     try:
         data = json.loads(side.read_text(encoding="utf-8"))
         st = image.stat()
     except (OSError, ValueError):
-        return False
-    return (isinstance(data, dict) and data.get("key") == key
-            and data.get("size") == st.st_size and data.get("mtime_ns") == st.st_mtime_ns)
+        return None
+    if (isinstance(data, dict) and data.get("key") == key
+            and data.get("size") == st.st_size and data.get("mtime_ns") == st.st_mtime_ns):
+        return data
+    return None
 
 
-def _record(root: Path, name: str, key: str, params: dict[str, Any]) -> None:
+def _record(root: Path, name: str, key: str, params: dict[str, Any],
+            **facts: Any) -> dict[str, Any]:
     st = (root / name).stat()
-    write_json_atomic(_sidecar(root, name), {"key": key, "size": st.st_size,
-                                             "mtime_ns": st.st_mtime_ns, "params": params})
+    data = {"key": key, "size": st.st_size, "mtime_ns": st.st_mtime_ns, "params": params,
+            **facts}
+    write_json_atomic(_sidecar(root, name), data)
+    return data
 
 
 def _remove_stale(root: Path, folder: str, keep: set[str]) -> None:
@@ -303,6 +309,63 @@ class _Stage:
         return np.array(image, dtype=np.float32)
 
 
+SHADOW_SAMPLES = 1000
+
+
+def sphere_shadow_fractions(mi: Any, loaded: Any, light: scene.Light) -> list[float | None]:
+    """For each white sphere, the fraction of its lit image area that is in shadow.
+
+    Points are a Fibonacci lattice of `SHADOW_SAMPLES` on each sphere; those facing both the
+    camera and the light (n·l > 0.05) cast a shadow ray towards the light (its centre for a
+    point or area light) through the loaded scene — so the object, the other spheres and the
+    floor all count.  Each point is weighted by the image area it covers, n·v / |c − p|²
+    (v towards the camera c), so the value is the fraction of the sphere's lit *pixels* that
+    are shadowed.  A photo whose value is > 0 for a sphere shows a shadow on it (the paper's
+    §4 case "the object casts a shadow on one of the spheres"); None when no point of the
+    sphere is both visible and lit.
+
+    Returns
+    -------
+    list of 4 (float or None), in the order of `scene.SPHERE_CENTERS_STAGE`.
+    """
+    normals = scene._fibonacci_sphere(SHADOW_SAMPLES)
+    cam = scene.camera_position_stage()
+    origins, dirs, maxts, owner, weights = [], [], [], [], []
+    for k, c in enumerate(scene.SPHERE_CENTERS_STAGE):
+        p = c + scene.SPHERE_RADIUS * normals
+        to_cam = cam - p
+        cam_dist = np.linalg.norm(to_cam, axis=1)
+        area = np.sum(to_cam * normals, axis=1) / cam_dist**3  # (n·v)/|c − p|²
+        if light.position is None:
+            to_light = np.broadcast_to(light.direction, p.shape)
+            dist = np.full(len(p), 1e4)
+        else:
+            v = light.position - p
+            dist = np.linalg.norm(v, axis=1)
+            to_light = v / dist[:, None]
+        keep = (area > 0) & (np.sum(to_light * normals, axis=1) > 0.05)
+        origins.append(p[keep] + 1e-5 * normals[keep])
+        dirs.append(to_light[keep])
+        maxts.append(dist[keep] * (1 - 1e-4))  # stop short of an area light's own square
+        owner.append(np.full(int(keep.sum()), k))
+        weights.append(area[keep])
+    o, d, t, who, w = (np.concatenate(a) for a in (origins, dirs, maxts, owner, weights))
+    blocked = np.zeros(len(o), dtype=bool)
+    if len(o):
+        if mi.variant().startswith("scalar"):
+            for i in range(len(o)):
+                ray = mi.Ray3f(mi.Point3f(*o[i]), mi.Vector3f(*d[i]))
+                ray.maxt = float(t[i])
+                blocked[i] = bool(loaded.ray_test(ray))
+        else:
+            ray = mi.Ray3f(mi.Point3f(*(mi.Float(np.ascontiguousarray(col)) for col in o.T)),
+                           mi.Vector3f(*(mi.Float(np.ascontiguousarray(col)) for col in d.T)))
+            ray.maxt = mi.Float(np.ascontiguousarray(t))
+            blocked = np.array(loaded.ray_test(ray), dtype=bool)
+    return [float(np.sum(w[who == k] * blocked[who == k]) / np.sum(w[who == k]))
+            if np.any(who == k) else None for k in range(len(scene.SPHERE_CENTERS_STAGE))]
+
+
 def _photo_params(config: SynthConfig, variant: str, light: scene.Light, seed: int,
                   common: dict[str, Any]) -> dict[str, Any]:
     return {**common, "what": "photo", "spp": config.spp, "seed": seed,
@@ -355,14 +418,21 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
               "variant": variant, "width": config.width, "height": config.height,
               "depth": config.path_depth, "floor_albedo": config.floor_albedo}
 
-    truth_text = json.dumps(truth_dict(config, variant, lights, names, seeds, env_entries),
-                            indent=2, allow_nan=False) + "\n"
     truth_path = root / TRUTH_NAME
-    try:
-        if truth_path.read_text(encoding="utf-8") != truth_text:
-            truth_path.unlink()  # an interrupted run must not leave a stale truth behind
-    except OSError:
-        pass
+    photo_keys = [_key(_photo_params(config, variant, light, seed, common))
+                  for light, seed in zip(lights, seeds, strict=True)]
+    photo_cache = [_cached(root, name, key) for name, key in zip(names, photo_keys, strict=True)]
+    env_params = []
+    for (pixels, source), seed in zip(maps, truth_seeds, strict=True):
+        digest = hashlib.sha256(np.ascontiguousarray(pixels).tobytes()).hexdigest()
+        env_params.append({**common, "what": "envmap", "spp": config.truth_spp, "seed": seed,
+                           "map_sha256": digest, "shape": list(pixels.shape),
+                           "row_upsample": envmap_emitter.ROW_UPSAMPLE, "source": source})
+    env_keys = [_key(p) for p in env_params]
+    env_cache = [_cached(root, name, key) for name, key in zip(truth_names, env_keys,
+                                                                   strict=True)]
+    if any(c is None or "shadowed" not in c for c in photo_cache) or None in env_cache:
+        truth_path.unlink(missing_ok=True)  # an interrupted run must not leave a stale truth
     _write_if_changed(root / MANIFEST_NAME, manifest_text(config))
     _remove_stale(root, "images", set(names))
     _remove_stale(root, "truth", set(truth_names))
@@ -380,10 +450,10 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
 
     mi = None
     stage: _Stage | None = None
-    for light, name, seed in zip(lights, names, seeds, strict=True):
-        params = _photo_params(config, variant, light, seed, common)
-        key = _key(params)
-        if not _is_cached(root, name, key):
+    shadowed: list[list[float | None]] = []
+    for light, name, seed, key, hit in zip(lights, names, seeds, photo_keys, photo_cache,
+                                           strict=True):
+        if hit is None or "shadowed" not in hit:
             if stage is None:
                 mi = _mitsuba(variant, config.threads)
                 # Built with a fixed placeholder light and always re-lit through the same
@@ -393,16 +463,15 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
                 stage = _Stage(mi, config, scene.light_emitter_dict(mi, placeholder))
             radiance = stage.render(seed, config.spp, light)
             write_photo(root / name, radiance, config.encoding)
-            _record(root, name, key, params)
+            params = _photo_params(config, variant, light, seed, common)
+            hit = _record(root, name, key, params,
+                          shadowed=sphere_shadow_fractions(mi, stage.scene, light))
+        shadowed.append(hit["shadowed"])
         step()
 
-    for (pixels, source), name, seed in zip(maps, truth_names, truth_seeds, strict=True):
-        digest = hashlib.sha256(np.ascontiguousarray(pixels).tobytes()).hexdigest()
-        params = {**common, "what": "envmap", "spp": config.truth_spp, "seed": seed,
-                  "map_sha256": digest, "shape": list(pixels.shape),
-                  "row_upsample": envmap_emitter.ROW_UPSAMPLE, "source": source}
-        key = _key(params)
-        if not _is_cached(root, name, key):
+    for (pixels, _), name, seed, params, key, hit in zip(
+            maps, truth_names, truth_seeds, env_params, env_keys, env_cache, strict=True):
+        if hit is None:
             mi = mi or _mitsuba(variant, config.threads)
             env_stage = _Stage(mi, config, envmap_emitter.envmap_emitter_dict(mi, pixels))
             radiance = env_stage.render(seed, config.truth_spp)
@@ -410,5 +479,6 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
             _record(root, name, key, params)
         step()
 
-    _write_if_changed(truth_path, truth_text)
+    truth = truth_dict(config, variant, lights, names, seeds, env_entries, shadowed)
+    _write_if_changed(truth_path, json.dumps(truth, indent=2, allow_nan=False) + "\n")
     return root

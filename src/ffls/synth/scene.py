@@ -52,7 +52,7 @@ DEFAULT_IRRADIANCE = 1.5  # at the scene centre, facing the light; sphere peak â
 BASE_TOP_Z = FLOOR_Z + 0.025
 
 # Bump when `scene_dict` changes in a way the constants below do not capture (invalidates caches).
-SCENE_REVISION = 1
+SCENE_REVISION = 2
 
 
 # --------------------------------------------------------------------------------------------
@@ -511,7 +511,10 @@ def scene_dict(mi: Any, width: int, height: int, light_entry: dict[str, Any],
     floor[2, 3] = FLOOR_Z
     d: dict[str, Any] = {
         "type": "scene",
-        "integrator": {"type": "path", "max_depth": int(max_depth), "hide_emitters": True},
+        # Russian roulette from depth 2: paths that hit the black floor (throughput 0.04) stop
+        # early, unbiased; measured ~1.6Ã— faster than Mitsuba's default rr_depth 5 here.
+        "integrator": {"type": "path", "max_depth": int(max_depth), "rr_depth": 2,
+                       "hide_emitters": True},
         "sensor": {
             "type": "perspective",
             "fov_axis": "x",

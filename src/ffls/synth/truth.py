@@ -29,9 +29,13 @@ def _vec(v: Any) -> list[float] | None:
     return None if v is None else [float(c) for c in np.asarray(v, dtype=np.float64).ravel()]
 
 
-def light_entry(light: scene.Light, image: str, seed: int,
-                frame: cv.StageFrame) -> dict[str, Any]:
-    """One ``lights`` row of ``truth.json``."""
+def light_entry(light: scene.Light, image: str, seed: int, frame: cv.StageFrame,
+                shadowed: Sequence[float | None] | None = None) -> dict[str, Any]:
+    """One ``lights`` row of ``truth.json``.
+
+    `shadowed` is ``sphere_shadowed_fraction``: per white sphere, the fraction of its lit
+    image area in shadow (`ffls.synth.render.sphere_shadow_fractions`).
+    """
     theta, phi = cv.angles_from_direction(light.direction)
     pos = light.position
     return {
@@ -48,12 +52,14 @@ def light_entry(light: scene.Light, image: str, seed: int,
         "irradiance": float(light.irradiance),
         "intensity": light.intensity,
         "radiance": light.radiance,
+        "sphere_shadowed_fraction": None if shadowed is None else list(shadowed),
     }
 
 
 def truth_dict(config: SynthConfig, variant: str, lights: Sequence[scene.Light],
                images: Sequence[str], seeds: Sequence[int],
-               envmaps: Sequence[dict[str, Any]]) -> dict[str, Any]:
+               envmaps: Sequence[dict[str, Any]],
+               shadowed: Sequence[Sequence[float | None]] | None = None) -> dict[str, Any]:
     """The whole ``truth.json`` document of a capture.
 
     Parameters
@@ -62,6 +68,7 @@ def truth_dict(config: SynthConfig, variant: str, lights: Sequence[scene.Light],
     variant : the Mitsuba variant that rendered it.
     lights, images, seeds : per photo, in order.
     envmaps : ``{"source": ..., "image": ..., "spp": ..., "seed": ...}`` per ground-truth map.
+    shadowed : per photo, the per-sphere shadowed fractions (see `light_entry`).
     """
     frame = scene.stage_frame()
     centers_cam = frame.points_to_camera(scene.SPHERE_CENTERS_STAGE)
@@ -90,8 +97,8 @@ def truth_dict(config: SynthConfig, variant: str, lights: Sequence[scene.Light],
         "layout": config.layout,
         "area_light_size": float(scene.AREA_LIGHT_SIZE) if config.light == "area" else None,
         "scene": scene.scene_fingerprint(),
-        "lights": [light_entry(light, img, s, frame)
-                   for light, img, s in zip(lights, images, seeds, strict=True)],
+        "lights": [light_entry(light, img, s, frame, None if shadowed is None else shadowed[i])
+                   for i, (light, img, s) in enumerate(zip(lights, images, seeds, strict=True))],
         "envmaps": [dict(e) for e in envmaps],
     }
 

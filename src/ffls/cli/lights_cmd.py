@@ -1,0 +1,129 @@
+"""``ffls lights CAPTURE``: the light direction of every photo from the diffuse spheres."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ffls.cli import common
+
+EXAMPLE = "ffls lights out/stage --lp out/stage/lights.lp"
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = common.add_subcommand(
+        sub, "lights", help="estimate each photo's light direction from the white spheres",
+        example=EXAMPLE,
+        description=(
+            "Find the spheres (a high percentile over the photos, Hough circles, or the "
+            "[spheres] circles hints), fit their centres from the silhouettes (the paper's "
+            "eq. 1) and refine them from the shading, then fit each photo's light to all "
+            "spheres at once (eq. 2 with pixel footprints, ambient, floor bounce and the "
+            "light's distance; figure 5). Writes CAPTURE/lights.json (docs/capture-format.md), "
+            "lights.png (the hemisphere of lights and its coverage) and spheres.png (the "
+            "spheres outlined and numbered). Photos whose spheres are shadowed, occluded, "
+            "saturated or unreadable are kept as rejected with the reason. Per-photo results "
+            "are cached: an interrupted run resumes."),
+    )
+    p.add_argument("capture", metavar="CAPTURE", help="capture folder (holding ffls.toml)")
+    p.add_argument("-o", "--output", metavar="FILE",
+                   help="lights file to write (default: CAPTURE/lights.json)")
+    p.add_argument("--lp", metavar="FILE",
+                   help="also write the RTI light-position file (.lp; camera-aligned frame)")
+    p.add_argument("--figures", metavar="DIR",
+                   help="folder for lights.png and spheres.png (default: beside the output)")
+    p.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    p.add_argument("--spheres", type=int, metavar="N",
+                   help="keep at most the N best detected spheres (default: all found)")
+    p.add_argument("--min-spheres", type=int, metavar="N",
+                   help="fewest good spheres for a photo to be kept (default: 2, or 1 with a "
+                        "single sphere)")
+    p.add_argument("--albedo", type=float, metavar="RHO",
+                   help="the spheres' diffuse reflectance, for absolute irradiance (default: "
+                        "[spheres] albedo, else 1)")
+    p.add_argument("--footprint", default="box4", metavar="NAME",
+                   help="pixel footprint model: box4 (4×4 sub-rays), center (one ray, as the "
+                        "paper) or gauss<σ>x<n> (default: box4)")
+    p.add_argument("--distant", action="store_true",
+                   help="treat every light as distant (no position fit)")
+    p.add_argument("--no-bounce", action="store_true", help="no floor-bounce term")
+    p.add_argument("--no-ambient", action="store_true", help="no constant (ambient) term")
+    p.add_argument("--no-calibrate", action="store_true",
+                   help="sphere centres from the silhouettes only (no shading refinement)")
+    p.add_argument("--no-cache", action="store_true", help="ignore and do not write caches")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ffls.capture import load_capture
+    from ffls.errors import UsageError
+    from ffls.lights import estimate_capture_lights, params_for_capture, prepare_spheres
+    from ffls.lightsfile import write_lights_json, write_lp
+    from ffls.spheres import footprint_from_name
+
+    try:
+        footprint_from_name(args.footprint)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.albedo is not None and not args.albedo > 0:
+        raise UsageError("--albedo must be positive")
+    capture = load_capture(args.capture)
+    overrides = {
+        "footprint": args.footprint, "near": not args.distant, "bounce": not args.no_bounce,
+        "ambient": not args.no_ambient, "calibrate": not args.no_calibrate,
+    }
+    if args.min_spheres is not None:
+        overrides["min_spheres"] = args.min_spheres
+    if args.albedo is not None:
+        overrides["sphere_albedo"] = args.albedo
+    params = params_for_capture(capture, **overrides)
+    use_cache = not args.no_cache
+    spheres = prepare_spheres(capture, params, common.progress(args, "spheres"),
+                              use_cache=use_cache, count=args.spheres)
+    data = estimate_capture_lights(capture, spheres, params, jobs=common.jobs(args),
+                                   progress=common.progress(args, "lights"),
+                                   use_cache=use_cache)
+    out = Path(args.output) if args.output else capture.lights_path
+    coverage = None
+    if not args.no_figures:
+        from ffls.figures_lights import draw_lights_disc, draw_spheres_overview
+
+        fig_dir = Path(args.figures) if args.figures else out.parent
+        fig_dir.mkdir(parents=True, exist_ok=True)
+        coverage = draw_lights_disc(data, fig_dir / "lights.png",
+                                    title=f"{capture.name or capture.root.name}: light "
+                                          "directions")
+        image = spheres.percentile
+        if image is not None:
+            draw_spheres_overview(image, spheres, fig_dir / "spheres.png")
+    if coverage is None:
+        from ffls.coverage import largest_empty_cap, uncovered_fraction
+
+        _, dirs, _ = data.accepted()
+        center, cap = largest_empty_cap(dirs)
+        coverage = {"largest_empty_cap_deg": cap,
+                    "largest_empty_cap_center": [float(x) for x in center],
+                    "uncovered_fraction": uncovered_fraction(dirs)}
+    data.extra["coverage"] = {
+        "largest_empty_cap_deg": coverage["largest_empty_cap_deg"],
+        "largest_empty_cap_center": coverage["largest_empty_cap_center"],
+        "uncovered_fraction_15deg": coverage["uncovered_fraction"],
+    }
+    write_lights_json(out, data)
+    if args.lp:
+        write_lp(args.lp, data)
+    ok = sum(e.ok for e in data.entries)
+    rejected = [e for e in data.entries if not e.ok]
+    if not args.quiet:
+        edges = ", ".join(f"{s.edge_residual_px:.2f}" for s in spheres.spheres)
+        print(f"{len(spheres.spheres)} spheres (edge residual px: {edges}); "
+              f"{ok} of {len(data.entries)} photos lit, {len(rejected)} rejected; "
+              f"largest empty cap {coverage['largest_empty_cap_deg']:.1f}°, "
+              f"{100 * coverage['uncovered_fraction']:.1f} % of the hemisphere > 15° from "
+              f"any light → {out}", file=sys.stderr)
+        for e in rejected[:10]:
+            print(f"  rejected {e.image}: {e.reason}", file=sys.stderr)
+        if len(rejected) > 10:
+            print(f"  … and {len(rejected) - 10} more (see {out.name})", file=sys.stderr)
+    return 0
