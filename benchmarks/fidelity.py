@@ -13,8 +13,8 @@ Uffizi probe) and the procedural ``sun``.  Directions: the true ones (``truth.js
 control: the map turned by 180° about the up axis, relit with the true directions, against the
 unturned truth.  The truth's own Monte Carlo noise is measured from two independent renders.
 
-Run: ``.venv/bin/python benchmarks/fidelity.py`` (renders are cached in ``--out``; a few minutes
-with Mitsuba's LLVM back end).
+Run: ``.venv/bin/python benchmarks/fidelity.py [--map MAP ...]`` (renders are cached in ``--out``;
+a few minutes with Mitsuba's LLVM back end; docs/benchmarks.md gives the command of its table).
 """
 
 from __future__ import annotations
@@ -79,7 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", type=Path, default=Path("/tmp/ffls-fidelity"),
                     help="folder for the rendered captures (reused)")
-    ap.add_argument("--map", default=str(DEFAULT_MAP), help="the real map")
+    ap.add_argument("--map", nargs="+", default=[str(DEFAULT_MAP)],
+                    help="the real map(s) (default: the Uffizi probe)")
     ap.add_argument("--counts", type=int, nargs="+", default=[50, 200, 500])
     ap.add_argument("--width", type=int, default=160)
     ap.add_argument("--height", type=int, default=120)
@@ -97,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     from ffls.field import build_field
     from ffls.io import read_exr
 
-    maps = (str(Path(args.map).resolve()), "procedural:sun")
+    maps = (*(str(Path(m).resolve()) for m in args.map), "procedural:sun")
     t0 = time.perf_counter()
     nmax = max(args.counts)
     # Two renders carry the truths (two seeds: their difference measures the truth's noise).

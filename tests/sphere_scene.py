@@ -45,7 +45,8 @@ class Scene:
     def stage(self) -> StageFrame:
         e = np.radians(self.elevation_deg)
         cam = np.array([self.distance * np.cos(e), 0.0, self.distance * np.sin(e)])
-        rcs = np.array([[0.0, 1.0, 0.0], [np.sin(e), 0.0, -np.cos(e)], [-np.cos(e), 0.0, -np.sin(e)]])
+        rcs = np.array([[0.0, 1.0, 0.0], [np.sin(e), 0.0, -np.cos(e)],
+                        [-np.cos(e), 0.0, -np.sin(e)]])
         origin_camera = rcs @ (np.zeros(3) - cam)
         return StageFrame(origin_camera, rcs.T)
 
@@ -71,10 +72,11 @@ class Scene:
                  hints: bool = False) -> str:
         K = self.K
         text = (
-            f"[camera]\nfx = {K[0, 0]!r}\nfy = {K[1, 1]!r}\ncx = {K[0, 2]!r}\ncy = {K[1, 2]!r}\n"
+            f"[camera]\nfx = {float(K[0, 0])!r}\nfy = {float(K[1, 1])!r}\n"
+            f"cx = {float(K[0, 2])!r}\ncy = {float(K[1, 2])!r}\n"
             f"distortion = {list(map(float, self.distortion))!r}\nresponse = \"{response}\"\n"
             f"width = {self.width}\nheight = {self.height}\n"
-            f"[spheres]\nradius = {self.radius!r}\n"
+            f"[spheres]\nradius = {float(self.radius)!r}\nalbedo = {float(self.albedo)!r}\n"
         )
         if hints:
             text += f"circles = {[[round(v, 1) for v in c] for c in self.circles()]!r}\n"
@@ -123,7 +125,10 @@ def light_samples(light: dict) -> tuple[np.ndarray, np.ndarray, bool]:
 
 
 def render(scene: Scene, light: dict, ss: int = 6, ambient: float = 0.0) -> np.ndarray:
-    """Linear (H, W, 3) float32 radiance of the scene under `light` (stage-frame dict)."""
+    """Linear (H, W, 3) float32 radiance of the scene under `light` (stage-frame dict).
+
+    ``light["shadow_casters"]``: optional (centre_stage, radius) spheres that cast shadows but
+    are invisible to the camera (to shadow chosen spheres in chosen photos)."""
     st = scene.stage
     centers = list(scene.centers_stage)
     radii = [scene.radius] * 4
@@ -155,12 +160,13 @@ def render(scene: Scene, light: dict, ss: int = 6, ambient: float = 0.0) -> np.n
         rays_cam = pixels_to_rays(np.stack([pu, pv], -1), K, scene.distortion)
         dirs = st.directions_to_stage(rays_cam)
         origins = np.broadcast_to(st.camera_center_stage, dirs.shape)
-        rad = _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient)
+        rad = _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient,
+                     light.get("shadow_casters", ()))
         img[mask] = rad.reshape(-1, len(du)).mean(axis=1)
     return np.repeat(img[..., None], 3, axis=2).astype(np.float32)
 
 
-def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient):
+def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambient, casters=()):
     t_s, idx = _hit_spheres(origins, dirs, centers, radii)
     with np.errstate(divide="ignore", invalid="ignore"):
         t_f = np.where(dirs[:, 2] < 0, (floor_z - origins[:, 2]) / dirs[:, 2], np.inf)
@@ -191,7 +197,9 @@ def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambien
                 falloff = falloff * np.maximum(0.0, -(L @ normal))
         cos = np.maximum(0.0, np.einsum("ij,ij->i", N, L))
         lit = cos > 0
-        shadow_t, _ = _hit_spheres(P[lit] + 1e-7 * N[lit], L[lit], centers, radii)
+        occ_c = np.array(list(centers) + [np.asarray(c, float) for c, _ in casters])
+        occ_r = list(radii) + [r for _, r in casters]
+        shadow_t, _ = _hit_spheres(P[lit] + 1e-7 * N[lit], L[lit], occ_c, occ_r)
         vis = np.ones(len(P))
         vis[lit] = (shadow_t >= dist[lit]).astype(float)
         irr += falloff * cos * vis
@@ -257,7 +265,7 @@ def write_capture(folder: Path, scene: Scene, lights: list[dict], encoding: str 
     truth = {
         "format": "ffls-truth", "version": 1, "K": scene.K.tolist(),
         "width": scene.width, "height": scene.height, "stage": st.to_dict(),
-        "sphere_radius": scene.radius,
+        "sphere_radius": scene.radius, "sphere_albedo": scene.albedo,
         "spheres": [{"center_camera": c.tolist(), "center_stage": s.tolist()}
                     for c, s in zip(scene.centers_camera, scene.centers_stage, strict=True)],
         "lights": truth_lights,

@@ -120,11 +120,28 @@ def test_garbage_records_are_ignored(capture):
     assert np.array_equal(f.photo(2), read_exr(capture.images[2]))
 
 
-def test_photo_of_another_size_is_named(capture):
-    write_exr(capture.images[7], np.zeros((10, 10, 3), np.float32))
+@pytest.mark.parametrize("cache", [True, False])
+def test_bad_photos_do_not_stop_the_field_and_are_named(capture, cache):
+    write_exr(capture.images[7], np.zeros((10, 10, 3), np.float32))  # another size
+    capture.images[2].write_bytes(b"not an exr at all")  # corrupt
+    f = fl.build_field(capture, dtype="float32", cache=cache)
+    assert set(f.unusable) == {"images/0002.exr", "images/0007.exr"}
+    assert "10×10" in f.unusable["images/0007.exr"]
+    assert f.scales[2] == 0 and not np.any(f.data[:, 2])
+    assert np.array_equal(f.photo(3), read_exr(capture.images[3]))
     with pytest.raises(CaptureError) as info:
-        fl.build_field(capture, cache=False)
+        f.index_of(["images/0001.exr", "images/0007.exr"])
     assert "0007.exr" in str(info.value) and "10×10" in str(info.value)
+    if cache:  # the reasons survive in the cache
+        assert fl.build_field(capture, dtype="float32").unusable == f.unusable
+
+
+def test_no_usable_photo_is_an_error(tmp_path):
+    cap = load_capture(write_capture(tmp_path / "c", fibonacci_hemisphere(3)))
+    for p in cap.images:
+        p.write_bytes(b"garbage")
+    with pytest.raises(CaptureError, match="no photo"):
+        fl.build_field(cap, cache=False)
 
 
 def test_threaded_decoding_gives_the_same_field(capture):

@@ -139,6 +139,25 @@ def test_rotations_in_one_pass_equal_separate_runs_and_subsets(tmp_path):
     assert set(used) <= set(range(0, 40, 2)) and len(sub.lights.images) == 20
 
 
+def test_a_rejected_unreadable_photo_does_not_stop_relighting(tmp_path):
+    from ffls.errors import CaptureError
+    from ffls.lightsfile import read_lights, write_lights_json
+
+    dirs = fibonacci_hemisphere(30)
+    root = write_capture(tmp_path / "c", dirs)
+    cap = load_capture(root)
+    cap.images[3].write_bytes(b"truncated")
+    env = em.procedural_envmap("overcast", 64)
+    with pytest.raises(CaptureError, match="0003.exr"):  # its light is still accepted
+        rl.relight_capture(cap, None, env, cache=False)
+    data = read_lights(root / "lights.json")
+    data.entries[3].status, data.entries[3].reason = "rejected", "cannot decode"
+    write_lights_json(root / "lights.json", data)
+    res = rl.relight_capture(cap, None, env, cache=False)
+    assert len(res.lights.images) == 29 and np.all(np.isfinite(res.images))
+    assert not np.any(res.weights[0, 3])
+
+
 def test_lights_from_an_lp_file(tmp_path):
     from ffls.lightsfile import read_lights, write_lp
 

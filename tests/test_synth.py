@@ -91,8 +91,8 @@ def test_handheld_path_is_smooth_bounded_irregular_and_seeded():
     assert elev.min() >= 10 - 1e-9 and elev.max() <= 80 + 1e-9
     assert lay.distances.min() >= 1.4 and lay.distances.max() <= 2.5
     assert np.ptp(lay.distances) > 0.5 and np.ptp(elev) > 40  # it really wanders
-    # Never at low elevation in front of the camera (the photographer would be in the shot).
-    assert not np.any((np.abs(phi) < 25) & (elev < 40))
+    # Never between the camera and the object (the photographer would be in the shot).
+    assert not np.any((np.abs(phi) < 25) & (elev < 40) & (lay.distances < 1.9))
     # Smooth: most steps between consecutive photos are small, some are long jumps (pauses).
     steps = cv.angle_between_deg(lay.directions[1:], lay.directions[:-1])
     assert np.median(steps) < 10 and steps.max() > 3 * np.median(steps)
@@ -553,31 +553,45 @@ def test_ldr_encoding_is_the_srgb_image_of_the_linear_render(four_kinds):
 
 
 def test_point_and_area_lights_deliver_the_recorded_irradiance(four_kinds):
-    """The brightest sphere point under a near light gets E·(d/|p − P|)² (inverse square), and
-    a sphere's luminance peak is ρ E_P / π — checks intensity and area radiance units."""
+    """Every lit sphere pixel under a near light shows ρ/π · E (d/|p − P|)² · n·l (inverse
+    square law from the recorded position and irradiance; for the area light also × cos α,
+    its Lambertian square facing the scene centre): checks the intensity and radiance units."""
+    jj, ii = np.mgrid[0:72, 0:96]
     for kind in ("point-png16", "area-exr"):
         out = four_kinds[kind]
         truth = read_truth(out)
         K = np.array(truth["K"])
         R = truth["sphere_radius"]
         cap = load_capture(out)
+        rays = cv.pixels_to_rays(np.stack([ii, jj], axis=-1).reshape(-1, 2), K)
+        ratios = []
         for e, path in zip(truth["lights"], cap.images, strict=True):
-            lum = luminance(load_radiance(path, cap.camera.response).radiance)
+            lum = luminance(load_radiance(path, cap.camera.response).radiance).ravel()
             p = np.array(e["position_camera"])
-            for s in truth["spheres"]:
-                c = np.array(s["center_camera"])
-                n = cv.normalize(p - c)
-                P = c + R * n
-                if np.dot(n, -cv.normalize(P)) < 0.3:
-                    continue  # the sphere's brightest point faces away from the camera
-                u, v = cv.rays_to_pixels(P, K)
-                E_P = e["irradiance"] * (e["distance"] / np.linalg.norm(p - P)) ** 2
-                expect = scene.SPHERE_ALBEDO * E_P / np.pi
-                window = lum[round(v) - 1:round(v) + 2, round(u) - 1:round(u) + 2]
-                # The object may shadow a sphere for a low light; skip shadowed peaks.
-                if window.max() < 0.5 * expect:
+            for s, shadow in zip(truth["spheres"], e["sphere_shadowed_fraction"], strict=True):
+                if shadow is None or shadow > 0:
                     continue
-                assert window.max() == pytest.approx(expect, rel=0.06), (kind, e["image"])
+                c = np.array(s["center_camera"])
+                t = rays @ c
+                miss2 = c @ c - t * t
+                hit = miss2 < (0.95 * R) ** 2
+                P = rays[hit] * (t[hit] - np.sqrt(R * R - miss2[hit]))[:, None]
+                n = (P - c) / R
+                to_light = p - P
+                dist = np.linalg.norm(to_light, axis=1)
+                model = (scene.SPHERE_ALBEDO / np.pi * e["irradiance"] * (e["distance"] / dist) ** 2
+                         * np.clip(np.sum(n * to_light, axis=1) / dist, 0, None))
+                if kind.startswith("area"):
+                    model *= np.sum(-np.array(e["direction_camera"]) * -to_light, axis=1) / dist
+                lit = model > 0.3 * model.max()
+                if lit.sum() < 10:
+                    continue
+                m, y = model[lit], lum[hit][lit]
+                ratios.append(float(np.sum(m * y) / np.sum(m * m)))
+        # Measured within ±1.3 % (8 spp noise, interreflections from the floor and object
+        # adding a little, pixel averaging of the cosine taking a little).
+        assert len(ratios) >= 8, kind
+        assert 0.975 < min(ratios) and max(ratios) < 1.03, (kind, ratios)
 
 
 def test_same_seed_gives_identical_bytes_and_reruns_reuse(tmp_path, monkeypatch):
@@ -620,6 +634,24 @@ def test_same_seed_gives_identical_bytes_and_reruns_reuse(tmp_path, monkeypatch)
     assert sorted(p.name for p in (a / "images").iterdir()) == ["0000.exr", "0001.exr"]
     assert files_a[0].read_bytes() != original
     assert len(read_truth(a)["lights"]) == 2
+
+
+def test_floor_albedo_and_interreflections(tmp_path):
+    base = SynthConfig(layout="custom", directions=((0.2, 0.1, 1.0),), width=64, height=48,
+                       spp=16, direct_only=True)
+    dark = read_exr(render_capture(tmp_path / "dark", base) / "images/0000.exr")
+    grey = read_exr(render_capture(tmp_path / "grey", base.replace(floor_albedo=0.2))
+                    / "images/0000.exr")
+    bounce = read_exr(render_capture(tmp_path / "bounce", base.replace(direct_only=False))
+                      / "images/0000.exr")
+    # Top-left corner: bare floor, lit at cos θ = 1/√1.05 — radiance ρ E cos θ / π.
+    corner = np.s_[:4, :6]
+    e_floor = scene.DEFAULT_IRRADIANCE / np.sqrt(1.05)
+    assert np.allclose(dark[corner], 0.04 * e_floor / np.pi, rtol=0.01)
+    assert np.allclose(grey[corner], 0.2 * e_floor / np.pi, rtol=0.01)
+    # Interreflections only add light, and some: the spheres and the object light each other.
+    assert bounce.mean() > 1.005 * dark.mean()
+    assert np.mean(bounce < dark - 0.02) < 0.01
 
 
 def test_cli_synth(tmp_path, capsys):

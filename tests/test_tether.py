@@ -248,20 +248,30 @@ def test_live_coverage_without_radius_says_why(tmp_path, synthetic):
     assert u.status == "off" and "missing required key 'radius'" in u.message
 
 
-def test_cli_capture_watch_mode_with_live_coverage(tmp_path, synthetic, capsys):
+def test_cli_capture_watch_mode_with_live_coverage(tmp_path, synthetic, capsys, monkeypatch):
     cap = _new_capture(tmp_path, synthetic)
     drop = tmp_path / "drop"
     drop.mkdir()
     photos = synthetic["photos"][:5]
+    watching = threading.Event()
+    original = tether.FolderWatcher.__init__
+
+    def init_and_signal(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        watching.set()  # files written from now on are new to the watcher
+
+    monkeypatch.setattr(tether.FolderWatcher, "__init__", init_and_signal)
 
     def feeder():
+        watching.wait(30)
         for k, src in enumerate(photos):
             time.sleep(0.15)
             (drop / f"IMG_{k:04d}.jpg").write_bytes(src.read_bytes())
 
     th = threading.Thread(target=feeder)
     th.start()
-    rc = main(["capture", str(cap), "--watch", str(drop), "--count", str(len(photos))])
+    rc = main(["capture", str(cap), "--watch", str(drop), "--count", str(len(photos)),
+               "--timeout", "30"])
     th.join()
     out = capsys.readouterr().out
     assert rc == 0, out

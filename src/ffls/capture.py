@@ -80,7 +80,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "cx": Key(_number, True, "a number of pixels"),
         "cy": Key(_number, True, "a number of pixels"),
         "distortion": Key(_distortion, False, "a list of up to 5 numbers (k1 k2 p1 p2 k3)"),
-        "response": Key(_string, False, "'linear', 'srgb' or a response file"),
+        "response": Key(_string, False, "'linear', 'srgb', 'auto' or a response file"),
         "width": Key(_positive_int, False, "a positive whole number of pixels"),
         "height": Key(_positive_int, False, "a positive whole number of pixels"),
     },
@@ -115,7 +115,7 @@ class CameraSpec:
     cx: float
     cy: float
     distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
-    response: str = "linear"
+    response: str = "auto"
     width: int | None = None
     height: int | None = None
 
@@ -273,8 +273,9 @@ def load_capture(folder: str | os.PathLike[str], require_images: bool = True) ->
     root = manifest.parent.resolve()
     cam = data["camera"]
     dist = tuple(float(v) for v in cam.get("distortion", [])) + (0.0,) * 5
-    response = cam.get("response", "linear")
-    if response not in ("linear", "srgb"):
+    # No response given: sRGB for 8-bit photos (with a warning) and linear for 16-bit (issue 3).
+    response = cam.get("response", "auto")
+    if response not in ("linear", "srgb", "auto"):
         response_path = (root / response).resolve()
         if not response_path.is_file():
             raise ManifestError(f"[camera] response file '{response}' not found", manifest)

@@ -25,10 +25,12 @@ that changed since (other size or mtime) is rebuilt on the next run.
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,8 +59,10 @@ class ReflectanceField:
         ``photo_i[..., c].ravel() == (data[c, i] − offset) * scales[i]``, linear radiance.
     images : tuple of str — the photos, relative to the capture root (capture order).
     height, width : int — photo size in pixels (P = height · width).
-    scales : (N,) float64 — per-photo factors (powers of two; all 1 for float32).
+    scales : (N,) float64 — per-photo factors (powers of two; all 1 for float32; 0 for an
+        unusable photo).
     path : Path or None — the cache folder, None for an in-memory field.
+    unusable : dict — photo name → why it could not be read (its planes are zero).
     """
 
     data: NDArray
@@ -67,6 +71,7 @@ class ReflectanceField:
     width: int
     scales: NDArray[np.float64]
     path: Path | None = None
+    unusable: dict[str, str] = dataclasses.field(default_factory=dict)
 
     @property
     def n_images(self) -> int:
@@ -91,13 +96,16 @@ class ReflectanceField:
         Raises
         ------
         CaptureError
-            A name that is not one of the field's photos.
+            A name that is not one of the field's photos, or one that could not be read.
         """
         pos = {n: i for i, n in enumerate(self.images)}
         out = []
         for n in names:
             if n not in pos:
                 raise CaptureError(f"photo '{n}' (from the lights file) is not in the capture")
+            if n in self.unusable:
+                raise CaptureError(f"photo '{n}' has a light but cannot be used for "
+                                   f"relighting: {self.unusable[n]}")
             out.append(pos[n])
         return np.asarray(out, dtype=np.int64)
 
@@ -221,32 +229,43 @@ def build_field(capture, dtype: str = "auto", memory_limit: int | None = None,
     -------
     ReflectanceField
 
+    Notes
+    -----
+    A photo that cannot be decoded, or whose size differs from the capture's, does not stop the
+    build (issue 5: a bad photo among good ones): its slice is zero, its scale 0, and
+    ``field.unusable[name]`` says why; relighting with it raises `CaptureError` naming it.
+
     Raises
     ------
     CaptureError
-        A photo whose size differs from the first photo's.
-    ImageReadError
-        A photo that cannot be decoded.
+        No photo of the capture can be read.
     """
     photos = list(capture.images)
     if not photos:
         raise CaptureError("the capture has no photos", capture.root)
     names = [capture.relative_name(p) for p in photos]
     load = _loader(capture)
-    height, width = _photo_size(capture, photos[0], load)
+    height, width = _photo_size(capture, photos, load)
     n, npix = len(photos), height * width
     dt_name = choose_dtype(n, npix, dtype, memory_limit)
     dt = np.dtype(dt_name)
+    unusable: dict[str, str] = {}
     if not cache:
-        data = np.empty((3, n, npix), dtype=dt)
+        data = np.zeros((3, n, npix), dtype=dt)
         scales = np.ones(n)
 
-        def store(i: int, rad: NDArray[np.float32]) -> None:
+        def store(i: int, rad: NDArray[np.float32] | None, reason: str | None) -> None:
+            if rad is None:
+                scales[i] = 0.0
+                unusable[names[i]] = str(reason)
+                return
             scales[i] = _scale_for(rad) if dt == np.float16 else 1.0
             data[:, i, :] = _encode(rad, scales[i], dt)
 
-        _decode_all(photos, list(range(n)), load, (height, width), store, jobs, progress)
-        return ReflectanceField(data, tuple(names), height, width, scales)
+        with interrupts_as_keyboard():
+            _decode_all(photos, list(range(n)), load, (height, width), store, jobs, progress)
+        _check_any_usable(capture, unusable, n)
+        return ReflectanceField(data, tuple(names), height, width, scales, None, unusable)
 
     key_src = json.dumps({"format": FORMAT_NAME, "version": FORMAT_VERSION, "images": names,
                           "height": height, "width": width, "dtype": dt_name,
@@ -258,45 +277,85 @@ def build_field(capture, dtype: str = "auto", memory_limit: int | None = None,
     data_path = folder / f"planes.{dt_name}"
     records_path = folder / "records.json"
     nbytes = 3 * n * npix * dt.itemsize
-    records = _read_records(records_path, key_src)
+    done, reasons = _read_records(records_path, key_src)
     if not data_path.exists() or data_path.stat().st_size != nbytes:
         with open(data_path, "wb") as fh:
             fh.truncate(nbytes)  # sparse until written
-        records = {}
-    done: dict[str, list] = records
+        done, reasons = {}, {}
     todo = [i for i, p in enumerate(photos)
             if done.get(names[i], [None, None, None])[:2] != _stamp(p)]
     fd = os.open(data_path, os.O_RDWR)
+    zeros = np.zeros(npix, dtype=dt).tobytes()
     try:
-        def store(i: int, rad: NDArray[np.float32]) -> None:
-            scale = _scale_for(rad) if dt == np.float16 else 1.0
-            if names[i] in done:  # invalidate before overwriting
-                del done[names[i]]
-                _write_records(records_path, key_src, done)
-            planes = _encode(rad, scale, dt)
+        def store(i: int, rad: NDArray[np.float32] | None, reason: str | None) -> None:
+            name = names[i]
+            if name in done:  # invalidate before overwriting
+                del done[name]
+                reasons.pop(name, None)
+                _write_records(records_path, key_src, done, reasons)
+            if rad is None:
+                scale = 0.0
+                planes = [zeros] * 3
+                reasons[name] = str(reason)
+            else:
+                scale = _scale_for(rad) if dt == np.float16 else 1.0
+                enc = _encode(rad, scale, dt)
+                planes = [enc[c].tobytes() for c in range(3)]
             for c in range(3):
-                offset = (c * n + i) * npix * dt.itemsize
-                _pwrite_all(fd, planes[c].tobytes(), offset)
-            done[names[i]] = _stamp(photos[i]) + [scale]
-            _write_records(records_path, key_src, done)
+                _pwrite_all(fd, planes[c], (c * n + i) * npix * dt.itemsize)
+            done[name] = _stamp(photos[i]) + [scale]
+            _write_records(records_path, key_src, done, reasons)
 
-        _decode_all(photos, todo, load, (height, width), store, jobs, progress, total=n)
+        with interrupts_as_keyboard():
+            _decode_all(photos, todo, load, (height, width), store, jobs, progress, total=n)
     finally:
         os.close(fd)
+    unusable = {nm: reasons[nm] for nm in names if nm in reasons}
+    _check_any_usable(capture, unusable, n)
     scales = np.array([done[nm][2] for nm in names], dtype=np.float64)
     if dt == np.float32:
         data = np.fromfile(data_path, dtype=np.float32).reshape(3, n, npix)
     else:
         data = np.memmap(data_path, dtype=np.float16, mode="r", shape=(3, n, npix))
-    return ReflectanceField(data, tuple(names), height, width, scales, folder)
+    return ReflectanceField(data, tuple(names), height, width, scales, folder, unusable)
 
 
-def _photo_size(capture, first: Path, load) -> tuple[int, int]:
+def _check_any_usable(capture, unusable: dict[str, str], n: int) -> None:
+    if len(unusable) == n:
+        first = next(iter(unusable.items()))
+        raise CaptureError(f"no photo can be used for relighting (first: {first[0]}: "
+                           f"{first[1]})", capture.root)
+
+
+@contextlib.contextmanager
+def interrupts_as_keyboard() -> Iterator[None]:
+    """Re-raise a Ctrl-C that CPython wrapped in a SystemError as the KeyboardInterrupt it is.
+
+    A SIGINT handled while C code calls back into Python (``os.fspath`` → ``PurePath.__str__``)
+    surfaces as "SystemError: … returned a result with an exception set", caused by the
+    KeyboardInterrupt; the CLI must still see an interruption (exit 130, "rerun to resume").
+    """
+    try:
+        yield
+    except SystemError as exc:
+        if isinstance(exc.__cause__, KeyboardInterrupt) or isinstance(exc.__context__,
+                                                                       KeyboardInterrupt):
+            raise KeyboardInterrupt from None
+        raise
+
+
+def _photo_size(capture, photos: list[Path], load) -> tuple[int, int]:
+    """The capture's photo size: from the manifest, else the first photo that decodes."""
     cam = capture.camera
     if cam.width and cam.height:
         return int(cam.height), int(cam.width)
-    img = load(first)
-    return int(img.shape[0]), int(img.shape[1])
+    for p in photos:
+        try:
+            img = load(p)
+        except FflsError:
+            continue
+        return int(img.shape[0]), int(img.shape[1])
+    raise CaptureError("no photo of the capture can be decoded", capture.root)
 
 
 def _pwrite_all(fd: int, data: bytes, offset: int) -> None:
@@ -314,17 +373,19 @@ def _decode_all(photos: list[Path], todo: list[int], load, shape: tuple[int, int
     if progress:
         progress(done_before, total)
 
-    def decode(i: int) -> NDArray[np.float32]:
-        rad = load(photos[i])
+    def decode(i: int) -> tuple[NDArray[np.float32] | None, str | None]:
+        try:
+            rad = load(photos[i])
+        except FflsError as exc:
+            return None, exc.problem
         if rad.shape[:2] != shape:
-            raise CaptureError(
-                f"photo is {rad.shape[1]}×{rad.shape[0]} but the capture's photos are "
-                f"{shape[1]}×{shape[0]}", photos[i])
-        return rad
+            return None, (f"photo is {rad.shape[1]}×{rad.shape[0]} but the capture's photos "
+                          f"are {shape[1]}×{shape[0]}")
+        return rad, None
 
     if jobs <= 1 or len(todo) <= 1:
         for k, i in enumerate(todo):
-            store(i, decode(i))
+            store(i, *decode(i))
             if progress:
                 progress(done_before + k + 1, total)
         return
@@ -339,7 +400,7 @@ def _decode_all(photos: list[Path], todo: list[int], load, shape: tuple[int, int
         k = 0
         while pending:
             i, fut = pending.pop(0)
-            store(i, fut.result())
+            store(i, *fut.result())
             k += 1
             if progress:
                 progress(done_before + k, total)
@@ -348,24 +409,29 @@ def _decode_all(photos: list[Path], todo: list[int], load, shape: tuple[int, int
                 pending.append((nxt, pool.submit(decode, nxt)))
 
 
-def _read_records(path: Path, key_src: str) -> dict[str, list]:
+def _read_records(path: Path, key_src: str) -> tuple[dict[str, list], dict[str, str]]:
+    """(done, unusable reasons) of a cache, empty when missing, garbled or of another key."""
     try:
         raw = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
-        return {}
+        return {}, {}
     if not isinstance(raw, dict) or raw.get("key") != key_src:
-        return {}
+        return {}, {}
     done = raw.get("done")
     if not isinstance(done, dict):
-        return {}
-    return {k: v for k, v in done.items() if isinstance(v, list) and len(v) == 3}
+        return {}, {}
+    done = {k: v for k, v in done.items() if isinstance(v, list) and len(v) == 3}
+    bad = raw.get("unusable")
+    bad = {k: str(v) for k, v in bad.items() if k in done} if isinstance(bad, dict) else {}
+    return done, bad
 
 
-def _write_records(path: Path, key_src: str, done: dict[str, list]) -> None:
+def _write_records(path: Path, key_src: str, done: dict[str, list],
+                   unusable: dict[str, str]) -> None:
     from ffls.io import write_json_atomic
 
     try:
         write_json_atomic(path, {"format": FORMAT_NAME, "version": FORMAT_VERSION,
-                                 "key": key_src, "done": done})
+                                 "key": key_src, "done": done, "unusable": unusable})
     except OSError as exc:
         raise FflsError(f"cannot write the field cache ({exc.strerror})", path) from None

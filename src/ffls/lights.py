@@ -88,6 +88,8 @@ class LightsParams:
     near : bool — fit the light's distance (False: every light is at infinity).
     near_significance : float — the fitted inverse distance must exceed this many standard
         errors, else the light is taken as distant (position null).
+    far_factor : float — a light farther than this many times the spheres' distance from the
+        scene centre is distant too (its position would mean nothing).
     min_spheres : int or None — fewest good spheres for a photo to be accepted (default
         min(2, number of spheres)).
     min_lit_pixels : int — fewest lit, unsaturated pixels for a sphere to count.
@@ -105,6 +107,8 @@ class LightsParams:
         suffices: the lights are free per sphere in the refinement).
     calibration_pixels : int — at most this many pixels per sphere in the refinement (a
         regular subset; the centre has three unknowns and needs no more).
+    calibrate_depth : bool — refine the centres along the line of sight too (False: only
+        across it, the depth stays that of the silhouette).
     """
 
     footprint: str = "box4"
@@ -115,6 +119,7 @@ class LightsParams:
     max_bounce: float = 0.5
     near: bool = True
     near_significance: float = 4.0
+    far_factor: float = 50.0
     min_spheres: int | None = None
     min_lit_pixels: int = 25
     max_disagreement_deg: float = 3.0
@@ -125,6 +130,7 @@ class LightsParams:
     calibration_photos: int = 24
     calibration_rounds: int = 1
     calibration_pixels: int = 1200
+    calibrate_depth: bool = True
 
     def key(self) -> str:
         """Digest of the parameters (with the code version) for cache keys."""
@@ -599,8 +605,10 @@ def estimate_light(
     fit_distance = params.near and len(idx) >= 2
     joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
                       params, kappa[idx], fit_distance=fit_distance)
+    stage_radius = float(np.max(np.linalg.norm(centers - O, axis=1)))
     if fit_distance and not (joint.inverse_distance > params.near_significance
-                             * joint.inverse_distance_se):
+                             * joint.inverse_distance_se
+                             and joint.inverse_distance * params.far_factor * stage_radius > 1):
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
                           joint.direction, 0.0, joint.scales, params, kappa[idx],
                           fit_distance=False)
@@ -692,13 +700,20 @@ def refine_center(
     wR = np.asarray(inverse_distances, dtype=np.float64) * radius
     wts = sp.weights
     use_k = params.bounce
-    n_glob = 3 + int(use_k)
+    # The centre moves across the line of sight, and along it only with `calibrate_depth`:
+    # depth changes the shading little, so interreflections the model misses can pull it.
+    if params.calibrate_depth:
+        basis = np.eye(3)
+    else:
+        basis = np.stack(_tangent_basis(normalize(c0)), axis=1)  # (3, 2)
+    n_c = basis.shape[1]
+    n_glob = n_c + int(use_k)
 
     def evaluate(x: FloatArray) -> FloatArray:
-        geo = sp.moved(c0 + radius * x[:3], radius)
+        geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)
         N = geo.normals                                       # (M, S, 3)
         F = bounce_factor(geo, up)                            # (M,)
-        kappa = x[3] if use_k else 0.0
+        kappa = x[n_c] if use_k else 0.0
         if free_lights:
             t = x[n_glob:].reshape(J, 2)
             D = normalize(D0 + t[:, :1] * E1 + t[:, 1:] * E2)  # (J, 3)
@@ -727,17 +742,18 @@ def refine_center(
     x0 = np.zeros(n_glob + n_loc)
     lo = np.full_like(x0, -np.inf)
     hi = np.full_like(x0, np.inf)
-    lo[:3], hi[:3] = -0.5, 0.5  # the centre moves by less than half a radius
+    lo[:n_c], hi[:n_c] = -0.5, 0.5  # the centre moves by less than half a radius
     if use_k:
-        x0[3] = min(max(bounce, 0.0), params.max_bounce)
-        lo[3], hi[3] = 0.0, params.max_bounce
+        # Strictly inside the bounds: trf measures the gradient of a variable at its bound as 0.
+        x0[n_c] = min(max(bounce, 0.01), 0.9 * params.max_bounce)
+        lo[n_c], hi[n_c] = 0.0, params.max_bounce
     res = least_squares(evaluate, x0, jac_sparsity=sparsity.tocsr() if free_lights else None,
                         bounds=(lo, hi),
                         method="trf", loss="soft_l1", f_scale=0.02, x_scale="jac",
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=60)
+                        xtol=1e-8, ftol=1e-9, gtol=1e-9, max_nfev=40)
     r = res.fun.reshape(J, M)
     per_photo = np.sqrt(np.sum(r**2, axis=1) / np.maximum(Wm.sum(axis=1), 1))
-    return (c0 + radius * res.x[:3], float(res.x[3]) if use_k else 0.0,
+    return (c0 + radius * (basis @ res.x[:n_c]), float(res.x[n_c]) if use_k else 0.0,
             float(np.median(per_photo)))
 
 

@@ -560,15 +560,15 @@ def solve_response(samples: ArrayLike, log_times: ArrayLike, smoothness: float =
     return g
 
 
-def select_samples(stack: NDArray[Any], count: int = 4000, seed: int = 0,
-                   levels: int = 256) -> NDArray[np.int64]:
+def select_samples(stack: NDArray[Any], count: int = 4000, seed: int = 0
+                   ) -> NDArray[np.int64]:
     """Pick sample pixels for response recovery (Debevec & Malik §2.1, made automatic).
 
     The paper hand-picks pixels "from areas of low intensity variance" spread over the radiance
     range.  Here: (1) only pixels whose 3 × 3 neighbourhood is smooth in every exposure (so small
     misregistration, blur and JPEG ringing do not enter), (2) only pixels whose codes never fall
     as the exposure time grows (ghosts and noise break monotonicity), (3) stratified over the
-    pixel's brightness — the sum of its codes over the stack, monotonic in radiance — so the
+    pixel's brightness — the sum of its grey codes over the stack, monotonic in radiance — so the
     rare bright pixels (windows, lamps) are as well represented as the common mid-tones.
 
     Parameters
@@ -613,7 +613,6 @@ def select_samples(stack: NDArray[Any], count: int = 4000, seed: int = 0,
     which = np.clip(np.searchsorted(edges, b, side="right") - 1, 0, strata - 1)
     order = rng.permutation(candidates.size)
     chosen: list[NDArray[np.int64]] = []
-    per = max(1, count // strata)
     # Fill strata in turn; leftover budget from sparse strata goes to the others.
     remaining = count
     groups = [order[which[order] == s] for s in range(strata)]
@@ -672,7 +671,7 @@ def recover_response(images: Sequence[NDArray[Any]], exposure_times: ArrayLike,
         measured = None
     elif method == "ffls":
         flat = stack.reshape(stack.shape[0], -1, stack.shape[-1])
-        pix = select_samples(stack, count=samples, seed=seed, levels=levels)
+        pix = select_samples(stack, count=samples, seed=seed)
         columns, ranges = [], []
         from threadpoolctl import threadpool_limits
 

@@ -50,7 +50,7 @@ ProgressCallback = Callable[[int, int], None]
 # Rec. 709 luminance weights: the spheres are white, so one channel-weighted value per pixel
 # carries the shading with less noise than any single channel.
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
-SPHERES_VERSION = 1
+SPHERES_VERSION = 2
 
 
 def luminance(radiance: NDArray) -> NDArray[np.float32]:
@@ -859,6 +859,7 @@ def percentile_image(
     load: Callable[[Path], NDArray],
     max_photos: int = 48,
     progress: ProgressCallback | None = None,
+    k: int = 1,
 ) -> tuple[NDArray[np.float32], list[str]]:
     """Per-pixel high percentile of the luminance of up to `max_photos` evenly spread photos.
 
@@ -868,14 +869,22 @@ def percentile_image(
 
     Returns
     -------
-    image : (H, W) float32 — the k-th largest value, k = 2 for ≥ 8 photos, else 1.
+    image : (H, W) float32 — the k-th largest value per pixel.
     skipped : list of str — messages for photos that could not be read.
+
+    Notes
+    -----
+    k = 1 (the maximum) by default: each point of a sphere's rim is then seen under the photo
+    that lights it best, which keeps the rim bright all round.  With 16 photos the second
+    largest already leaves the rim dim enough to bias the silhouette centres by 0.2 px
+    (measured on tests/sphere_scene.py), against 0.02 px for the maximum; a stray bright pixel
+    only costs a few edge points, which the robust centre fit discounts.
     """
     n = len(paths)
     if n == 0:
         raise CaptureError("no photos")
     pick = sorted(set(np.linspace(0, n - 1, min(n, max_photos)).round().astype(int).tolist()))
-    acc = TopK(2 if len(pick) >= 8 else 1)
+    acc = TopK(k)
     skipped = []
     for i, idx in enumerate(pick):
         try:

@@ -11,6 +11,7 @@ from ffls.cli import common
 EXAMPLE = ("ffls relight out/stage --envmap ../shared/data/envmaps/probes/uffizi.hdr "
            "-o uffizi.exr --figures figs/")
 LDR = (".png", ".jpg", ".jpeg")
+IMAGE_SUFFIXES = (".exr", ".hdr", ".pic", ".pfm", *LDR)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -89,6 +90,13 @@ def _outputs(args: argparse.Namespace, envs) -> list[Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from ffls.field import interrupts_as_keyboard
+
+    with interrupts_as_keyboard():
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from ffls import relight as rl
     from ffls.capture import load_capture
     from ffls.envmap import load_envmap
@@ -107,6 +115,9 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--turntable writes an animation: -o must end in .mp4 or .gif", o)
         if not args.turntable and o.suffix.lower() in (".mp4", ".gif"):
             raise UsageError("an .mp4/.gif output needs --turntable N", o)
+        if not args.turntable and o.suffix.lower() not in IMAGE_SUFFIXES:
+            raise UsageError(f"unsupported output type '{o.suffix}' (use .exr, .hdr, .pfm, "
+                             ".png or .jpg)", o)
     lights = rl.load_lights(capture, args.lights)
     field = build_field(capture, dtype=args.field_dtype, cache=not args.no_cache,
                         jobs=common.jobs(args), progress=common.progress(args, "field"))

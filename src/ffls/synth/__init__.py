@@ -30,7 +30,10 @@ The scene (metres, stage frame = Mitsuba world: z up, origin = centroid of the s
       centre on a surface facing the light (default 1.5: a sphere's lit peak ≈ 0.38, so 8-bit
       photos are well exposed and spheres unsaturated even for a point light at 1.4 m).
     * **Integrator**: path tracer, ``max_depth`` 6 (interreflections) or 2 (``--direct-only``),
-      box pixel filter, ``hide_emitters``.
+      Russian roulette from depth 2, box pixel filter, ``hide_emitters``.
+    * **Shadows on the spheres**: ``truth.json`` gives, per photo and sphere, the fraction of its
+      lit pixels that the object (or another sphere) shadows — 0 except for low lights behind
+      the object (paper §4: such photos are to be rejected).
     * **Environment-map truth** (``--envmap``): the same scene, integrator and units lit only by
       the map's upper hemisphere (`ffls.synth.envmap_emitter`), written as linear EXR to
       ``truth/<name>.exr`` — so Σ_i (∫_cell_i L dΩ) · I_i / E_i approximates it.

@@ -14,9 +14,11 @@ a directional light uses the direction only).
     lattices"), cos θ_i = 1 − (i + ½)/N, φ_i = i · π(3 − √5).
 ``handheld N``
     A person walking around the table with the lamp (§4, "the light source is moved freely"):
-    a smooth path that circles the object about twice with wandering elevation (10–80°) and
-    distance (1.4–2.5 m), photographed at irregular intervals with occasional long pauses, and
-    never at low elevation in front of the camera (the photographer would be in the picture).
+    a smooth path that circles the object three or four times (for 200 photos; ∝ √N) while
+    the lamp's height sweeps up and down (elevations spread evenly over 10–80°) and its
+    distance wanders (1.4–2.5 m), photographed at irregular intervals with
+    occasional long pauses, and never between the camera and the object (the photographer
+    would be in the picture).
     The gaps it leaves are the under-sampled regions the paper warns about.  Deterministic by
     seed.
 ``custom``
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.special import ndtr
 
 from ffls import conventions as cv
 
@@ -40,8 +43,10 @@ GRID_PHI_DEG = tuple(range(0, 181, 20))
 # The hand-held path's limits (issue 2): shells of 1.4–2.5 m, elevations 10–80°.
 HANDHELD_DISTANCE_M = (1.4, 2.5)
 HANDHELD_ELEVATION_DEG = (10.0, 80.0)
-# No photo with the lamp between camera and object: |φ| < 25° below 40° of elevation.
-HANDHELD_FRONT_GAP = (25.0, 40.0)
+# No photo with the lamp between camera and object — |φ| < 25°, below 40° of elevation and
+# nearer than 1.9 m (the camera is at 1.6 m): the photographer would be in the picture.  From
+# behind the tripod the lamp may shine past the camera.
+HANDHELD_FRONT_GAP = (25.0, 40.0, 1.9)
 
 
 @dataclass(frozen=True)
@@ -123,21 +128,25 @@ def handheld_layout(count: int, seed: int = 0) -> tuple[NDArray[np.float64], NDA
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x48414E44]))
     dense = max(64 * count, 4096)
     t = np.linspace(0.0, 1.0, dense)
-    # Walking round the table two and a half to three and a half times, now faster, now
-    # slower (a smooth warp of time), either way round.
-    turns = rng.uniform(2.5, 3.5) * rng.choice([-1.0, 1.0])
+    # Walking round the table three to four times for 200 photos (a longer shoot walks more:
+    # ∝ √N), now faster, now slower (a smooth warp of time), either way round.
+    pace = np.sqrt(max(count, 50) / 200.0)
+    turns = rng.uniform(3.0, 4.0) * pace * rng.choice([-1.0, 1.0])
     warp = t + 0.04 * _smooth_noise(rng, t, (1.0, 4.0)) * np.sin(np.pi * t)
     phi = rng.uniform(0.0, 360.0) + 360.0 * turns * warp + 12.0 * _smooth_noise(rng, t, (3.0, 12.0))
-    # The lamp's height sweeps slowly up and down with a wobble; tanh keeps elevation and
-    # distance smoothly inside their bounds.
+    # The lamp's height sweeps slowly up and down with a wobble.  The normal CDF of that
+    # (about unit-variance) signal is roughly uniform on [0, 1], so elevations spread evenly
+    # over 10–80° (a person's reach, not an even cover of the hemisphere's area).
+    sweep = np.sin(2 * np.pi * rng.uniform(0.8, 1.6) * pace * t + rng.uniform(0, 2 * np.pi))
+    level = ndtr(1.1 * sweep + 0.6 * _smooth_noise(rng, t, (4.0, 14.0)))
     lo, hi = HANDHELD_ELEVATION_DEG
-    sweep = np.sin(2 * np.pi * rng.uniform(0.6, 1.2) * t + rng.uniform(0, 2 * np.pi))
-    elev_z = 1.1 * sweep + 0.45 * _smooth_noise(rng, t, (4.0, 14.0))
-    elev = (lo + hi) / 2 + (hi - lo) / 2 * np.tanh(elev_z)
+    elev = lo + (hi - lo) * level
     dlo, dhi = HANDHELD_DISTANCE_M
+    # tanh keeps the distance smoothly inside its bounds.
     dist = (dlo + dhi) / 2 + (dhi - dlo) / 2 * np.tanh(0.9 * _smooth_noise(rng, t, (1.0, 6.0)))
     phi_wrapped = (phi + 180.0) % 360.0 - 180.0
-    allowed = ~((np.abs(phi_wrapped) < HANDHELD_FRONT_GAP[0]) & (elev < HANDHELD_FRONT_GAP[1]))
+    gap_phi, gap_elev, gap_dist = HANDHELD_FRONT_GAP
+    allowed = ~((np.abs(phi_wrapped) < gap_phi) & (elev < gap_elev) & (dist < gap_dist))
     usable = np.flatnonzero(allowed)
     if usable.size < count:
         usable = np.arange(dense)

@@ -8,8 +8,10 @@ tiny render with the plugins ffls uses) and ``auto`` falls back to ``scalar_rgb`
 Per photo: the scene is loaded once per capture and the light moved through ``mi.traverse``
 parameters (keeps LLVM's compiled kernels), then ``mi.render(scene, seed=s_i, spp=n)`` with a
 distinct seed per photo, s_i = SeedSequence([seed, 0, i]).  Output is bitwise deterministic
-for a fixed seed and variant (the film's box filter gives each pixel its own samples, so
-threads never add into the same pixel in a varying order).
+for a fixed seed and variant, whatever the thread count (measured with 1, 2 and 4 threads in
+both variants: the film's box filter gives each pixel its own samples, so threads never add
+into one pixel in a varying order), and whatever photos were rendered before it.  After each
+photo, shadow rays through the same scene give `sphere_shadow_fractions` for ``truth.json``.
 
 Cache: each written image has a sidecar in ``OUT/.ffls-cache/synth/`` holding a hash of every
 parameter it depends on (scene fingerprint, Mitsuba version, variant, size, spp, seed, light,
@@ -328,7 +330,7 @@ def sphere_shadow_fractions(mi: Any, loaded: Any, light: scene.Light) -> list[fl
     -------
     list of 4 (float or None), in the order of `scene.SPHERE_CENTERS_STAGE`.
     """
-    normals = scene._fibonacci_sphere(SHADOW_SAMPLES)
+    normals = scene.fibonacci_sphere(SHADOW_SAMPLES)
     cam = scene.camera_position_stage()
     origins, dirs, maxts, owner, weights = [], [], [], [], []
     for k, c in enumerate(scene.SPHERE_CENTERS_STAGE):

@@ -1,0 +1,282 @@
+"""Light directions from the spheres: accuracy against exact truth, rejection with reasons,
+corrupt photos, two cameras, the CLI, and an interrupted run resuming to the same bytes.
+
+Small analytic captures (tests/sphere_scene.py, 160 × 120 px, spheres ≈ 14–15 px in radius)
+carry exact truth; one slow test runs the Mitsuba virtual stage (`ffls.synth`).
+"""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from ffls.capture import load_capture
+from ffls.cli.main import main
+from ffls.conventions import angle_between_deg, direction_from_angles, rays_to_pixels
+from ffls.lights import (
+    LightsParams,
+    estimate_capture_lights,
+    estimate_light,
+    estimate_photo_light,
+    params_for_capture,
+    prepare_spheres,
+    triangulate,
+)
+from ffls.lightsfile import read_lights
+from ffls.spheres import Sphere, SpheresResult, footprint_from_name
+from sphere_scene import Scene, directional, render, spread_lights, write_capture
+
+FLOOR = 0.03
+
+
+def _errors(data, truth):
+    by_name = {t["image"]: t for t in truth["lights"]}
+    return np.array([angle_between_deg(e.direction, by_name[e.image]["direction_stage"])
+                     for e in data.entries if e.ok])
+
+
+@pytest.fixture(scope="module")
+def capture_dir(tmp_path_factory):
+    """16 directional lights over the hemisphere, a 3 % floor bounce, linear EXR."""
+    folder = tmp_path_factory.mktemp("cap")
+    truth = write_capture(folder, Scene(floor_albedo=FLOOR), spread_lights(16), ss=4)
+    return folder, truth
+
+
+@pytest.fixture(scope="module")
+def estimated(capture_dir):
+    folder, truth = capture_dir
+    cap = load_capture(folder)
+    spheres = prepare_spheres(cap, use_cache=False)
+    data = estimate_capture_lights(cap, spheres, jobs=1, use_cache=False)
+    return cap, spheres, data, truth
+
+
+def _true_spheres(scene, bounce=0.0):
+    return SpheresResult([Sphere(c, scene.radius, (0, 0, 0), 0.0, 0, None, bounce)
+                          for c in scene.centers_camera], scene.stage,
+                         (scene.height, scene.width), scene.K, np.zeros(5))
+
+
+def test_directional_lights_are_accurate(estimated):
+    cap, spheres, data, truth = estimated
+    assert all(e.ok for e in data.entries)
+    err = _errors(data, truth)
+    # "Well under 0.5°" at this resolution; measured 0.01° max.
+    assert err.max() < 0.1 and np.median(err) < 0.05
+    # The calibration from the shading puts the centres within a hundredth of a pixel and
+    # recovers the floor's albedo as the bounce coefficient.
+    sc = Scene()
+    for s in spheres.spheres:
+        j = int(np.argmin(np.linalg.norm(sc.centers_camera - s.center, axis=1)))
+        px = rays_to_pixels(np.stack([s.center, sc.centers_camera[j]]), sc.K)
+        assert np.linalg.norm(px[0] - px[1]) < 0.01
+        assert s.bounce == pytest.approx(FLOOR, abs=0.005)
+    assert np.all(angle_between_deg(spheres.stage.axes_camera, sc.stage.axes_camera) < 0.05)
+    # Irradiance at the scene centre, with the albedo from ffls.toml.
+    by_name = {t["image"]: t for t in truth["lights"]}
+    ratio = [e.irradiance / by_name[e.image]["irradiance"] for e in data.entries]
+    assert np.allclose(ratio, 1.0, atol=0.01)
+    for e in data.entries:
+        assert e.position_camera is None and e.extra["model"] == "distant"
+        assert e.extra["spheres_used"] == 4
+
+
+def test_pixel_footprints_matter_with_the_true_centres():
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    errs = {}
+    for name in ("center", "box4"):
+        params = LightsParams(footprint=name, calibrate=False)
+        pixels = spheres.pixels(footprint_from_name(name), params.min_cos_view)
+        e = []
+        for theta, phi in ((0, 0), (40, 60), (70, 150), (60, 270)):
+            light = directional(theta, phi)
+            img = render(sc, light, ss=8)
+            est = estimate_light(img, np.zeros(img.shape[:2], bool), spheres, pixels, params)
+            e.append(angle_between_deg(est.direction, light["direction"]))
+        errs[name] = max(e)
+    # One ray per pixel (the paper) is biased where shading curves within a pixel.
+    assert errs["box4"] < 0.01
+    assert errs["center"] > 3 * errs["box4"]
+
+
+def test_near_point_light_position():
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    params = LightsParams(calibrate=False)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    for theta, phi, dist in ((30, 40, 0.6), (60, 200, 0.8)):
+        pos = dist * direction_from_angles(theta, phi)
+        light = {"type": "point", "position": pos, "intensity": 2.0 * dist**2}
+        img = render(sc, light, ss=6)
+        e = estimate_light(img, np.zeros(img.shape[:2], bool), spheres, pixels, params)
+        assert e.ok and e.extra["model"] == "near"
+        assert angle_between_deg(e.direction, pos) < 0.2
+        assert e.extra["distance"] == pytest.approx(dist, rel=0.05)
+        true_cam = sc.stage.points_to_camera(pos[None])[0]
+        assert np.linalg.norm(e.position_camera - true_cam) < 0.05 * dist
+        # Each sphere alone sees the light from its own side (figure 5).
+        per = [np.asarray(p["direction"]) for p in e.per_sphere]
+        assert max(angle_between_deg(a, b) for a in per for b in per) > 5
+    # Figure 5 itself: rays through a common point meet there; parallel rays do not.
+    C = sc.centers_stage
+    X = np.array([0.2, 0.3, 0.9])
+    assert np.allclose(triangulate(C, X - C), X)
+    assert triangulate(C, np.tile([0.0, 0.0, 1.0], (4, 1))) is None
+
+
+def _shadowing(sc, light, spheres_to_hide, radius=0.032, gap=0.085):
+    """Invisible casters between `light` (directional) and chosen spheres."""
+    d = np.asarray(light["direction"], float)
+    return [(sc.centers_stage[k] + gap * d, radius) for k in spheres_to_hide]
+
+
+def test_a_shadowed_sphere_is_dropped_and_the_others_still_agree():
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    params = LightsParams(calibrate=False)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    light = directional(45, 100)
+    for radius, gap in ((0.032, 0.085), (0.02, 0.06)):  # a full shadow, then a partial one
+        shadowed = dict(light, shadow_casters=_shadowing(sc, light, [2], radius, gap))
+        img = render(sc, shadowed, ss=6)
+        e = estimate_light(img, np.zeros(img.shape[:2], bool), spheres, pixels, params)
+        assert e.ok, e.reason
+        assert e.extra["spheres_used"] == 3
+        dropped = e.per_sphere[2]
+        assert not dropped["used"] and dropped["reason"]
+        assert angle_between_deg(e.direction, light["direction"]) < 0.05
+
+
+def test_too_few_good_spheres_rejects_the_photo_with_a_reason():
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    light = directional(45, 100)
+    img = render(sc, dict(light, shadow_casters=_shadowing(sc, light, [0, 2, 3])), ss=4)
+    e = estimate_light(img, np.zeros(img.shape[:2], bool), spheres, pixels,
+                       LightsParams(calibrate=False))
+    assert e.status == "rejected" and e.direction is None
+    assert "only 1 of 4 spheres usable" in e.reason and "sphere 0" in e.reason
+    # Saturation: a badly overexposed sphere is no good either.
+    sat = np.zeros(img.shape[:2], bool)
+    for sp in pixels[1:]:
+        sat[sp.rows, sp.cols] = True
+    e = estimate_light(render(sc, light, ss=4), sat, spheres, pixels,
+                       LightsParams(calibrate=False))
+    assert e.status == "rejected" and "saturated" in e.reason
+
+
+def test_corrupt_photos_are_rejected_not_fatal(capture_dir, tmp_path):
+    folder, truth = capture_dir
+    work = tmp_path / "cap"
+    shutil.copytree(folder, work, ignore=shutil.ignore_patterns(".ffls-cache"))
+    (work / "images" / "0003.exr").write_bytes(b"not an exr at all")
+    data = (work / "images" / "0007.exr").read_bytes()
+    (work / "images" / "0007.exr").write_bytes(data[: len(data) // 3])
+    cap = load_capture(work)
+    lights = estimate_capture_lights(cap, jobs=1)
+    bad = {e.image: e for e in lights.entries if not e.ok}
+    assert set(bad) == {"images/0003.exr", "images/0007.exr"}
+    assert all("cannot read" in e.reason for e in bad.values())
+    assert sum(e.ok for e in lights.entries) == 14
+    # The live, photo-by-photo entry point says the same.
+    spheres = prepare_spheres(cap)
+    e = estimate_photo_light(work / "images" / "0003.exr", cap, spheres)
+    assert e.status == "rejected" and "cannot read" in e.reason
+    e = estimate_photo_light(work / "images" / "0004.exr", cap, spheres)
+    assert e.ok and e.image == "images/0004.exr"
+
+
+def test_srgb_8bit_photos(tmp_path):
+    lights = [dict(light, exposure=1.2) for light in spread_lights(12, seed=1)]
+    truth = write_capture(tmp_path, Scene(floor_albedo=FLOOR), lights, encoding="png8", ss=4)
+    cap = load_capture(tmp_path)
+    data = estimate_capture_lights(cap, jobs=1, use_cache=False)
+    assert all(e.ok for e in data.entries)
+    assert _errors(data, truth).max() < 0.3
+
+
+def test_two_cameras_name_the_object_photos(capture_dir, tmp_path):
+    folder, truth = capture_dir
+    work = tmp_path / "cap"
+    shutil.copytree(folder / "images", work / "wide")
+    (work / "object").mkdir()
+    for i in range(16):  # the object camera's photos are never read for the lights
+        (work / "object" / f"obj{i}.jpg").write_bytes(b"x")
+    text = (folder / "ffls.toml").read_text().replace(
+        'glob = "images/*.exr"', 'glob = "object/*.jpg"\nspheres_glob = "wide/*.exr"')
+    (work / "ffls.toml").write_text(text)
+    cap = load_capture(work)
+    data = estimate_capture_lights(cap, jobs=1, use_cache=False)
+    assert [e.image for e in data.entries] == [f"object/obj{i}.jpg" for i in range(16)]
+    assert data.entries[5].extra["sphere_image"] == "wide/0005.exr"
+    by_wide = {t["image"].replace("images/", "wide/"): t for t in truth["lights"]}
+    err = [angle_between_deg(e.direction, by_wide[e.extra["sphere_image"]]["direction_stage"])
+           for e in data.entries]
+    assert max(err) < 0.1
+    (work / "object" / "obj15.jpg").unlink()
+    with pytest.raises(Exception, match="paired in order"):
+        load_capture(work)
+
+
+def test_cli_writes_lights_lp_and_figures_and_resumes_byte_identical(capture_dir, tmp_path):
+    folder, truth = capture_dir
+    work = tmp_path / "cap"
+    shutil.copytree(folder, work, ignore=shutil.ignore_patterns(".ffls-cache"))
+    lp = work / "lights.lp"
+    assert main(["-q", "--jobs", "1", "lights", str(work), "--lp", str(lp)]) == 0
+    first = (work / "lights.json").read_bytes()
+    assert (work / "lights.png").stat().st_size > 10_000
+    assert (work / "spheres.png").stat().st_size > 10_000
+    raw = json.loads(first)
+    assert raw["format"] == "ffls-lights" and len(raw["lights"]) == 16
+    assert 0 <= raw["coverage"]["uncovered_fraction_15deg"] <= 1
+    # The .lp file carries the same directions (RTI frame) and reads back with the stage.
+    from_lp = read_lights(lp)
+    _, d_lp, _ = from_lp.accepted()
+    _, d_json, _ = read_lights(work / "lights.json").accepted()
+    assert np.max(angle_between_deg(d_lp, d_json)) < 1e-5
+    # Interrupted: half of the per-photo results are lost; the rerun (in parallel) resumes.
+    cached = sorted((work / ".ffls-cache" / "lights" / "photos").glob("*.json"))
+    assert len(cached) == 16
+    for f in cached[::2]:
+        f.unlink()
+    assert main(["-q", "--jobs", "2", "lights", str(work), "--lp", str(lp)]) == 0
+    assert (work / "lights.json").read_bytes() == first
+    # Killed in the middle of a fresh run (an exception from the progress callback) …
+    shutil.rmtree(work / ".ffls-cache" / "lights" / "photos")
+    cap = load_capture(work)
+    spheres = prepare_spheres(cap)
+
+    def stop(done, total):
+        if done >= 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        estimate_capture_lights(cap, spheres, params_for_capture(cap), progress=stop)
+    assert 0 < len(list((work / ".ffls-cache" / "lights" / "photos").glob("*.json"))) < 16
+    # … resumes to the same bytes.
+    assert main(["-q", "--jobs", "1", "lights", str(work), "--lp", str(lp)]) == 0
+    assert (work / "lights.json").read_bytes() == first
+
+
+@pytest.mark.slow
+def test_mitsuba_virtual_stage_with_interreflections(tmp_path):
+    synth = pytest.importorskip("ffls.synth")
+    cfg = synth.SynthConfig(light="directional", layout="fibonacci", count=12, width=240,
+                            height=180, spp=32, direct_only=False, encoding="exr")
+    synth.render_capture(tmp_path, cfg)
+    truth = synth.read_truth(tmp_path)
+    cap = load_capture(tmp_path)
+    params = params_for_capture(cap, sphere_albedo=truth["sphere_albedo"])
+    data = estimate_capture_lights(cap, params=params, jobs=2, use_cache=False)
+    assert all(e.ok for e in data.entries)
+    err = _errors(data, truth)
+    assert err.max() < 0.5, err
+    ratio = [e.irradiance / t["irradiance"] for e, t in zip(data.entries, truth["lights"],
+                                                            strict=True)]
+    assert np.allclose(ratio, 1.0, atol=0.03)
+

@@ -1,0 +1,137 @@
+"""Sphere detection, silhouette edges, centres by equation (1), pixel geometry — on exact
+analytic renders (tests/sphere_scene.py) whose sphere centres are known."""
+
+import numpy as np
+import pytest
+
+from ffls.conventions import angle_between_deg, pixels_to_rays, rays_to_pixels
+from ffls.spheres import (
+    TopK,
+    box_footprint,
+    detect_spheres,
+    fit_center,
+    footprint_from_name,
+    gaussian_footprint,
+    intersect_sphere,
+    silhouette_outline,
+    sphere_pixels,
+)
+from sphere_scene import Scene, render, spread_lights
+
+DISTORTION = (-0.2, 0.08, 0.001, -0.0005, 0.0)
+
+
+def _percentile(scene, n=16, ss=4):
+    acc = TopK(1)
+    for light in spread_lights(n):
+        acc.add(render(scene, light, ss=ss)[..., 0])
+    return acc.result()
+
+
+@pytest.fixture(scope="module")
+def plain():
+    sc = Scene()
+    return sc, _percentile(sc)
+
+
+@pytest.fixture(scope="module")
+def distorted():
+    sc = Scene(distortion=DISTORTION)
+    return sc, _percentile(sc)
+
+
+def _match(found, truth):
+    """Index of the true sphere nearest each found centre."""
+    return [int(np.argmin(np.linalg.norm(truth - c, axis=1))) for c in found]
+
+
+def test_eq1_recovers_an_exact_silhouette_with_distortion():
+    K = Scene().K
+    C = np.array([0.07, -0.04, 1.3])
+    R = 0.025
+    edge = silhouette_outline(C, R, K, DISTORTION, n=200)
+    # Every silhouette ray satisfies eq. (1): ‖C‖² − R² − (s·C)² = 0.
+    s = pixels_to_rays(edge, K, DISTORTION)
+    assert np.max(np.abs(C @ C - R * R - (s @ C) ** 2)) < 1e-12
+    fitted, res = fit_center(edge, R, K, DISTORTION)
+    assert np.linalg.norm(fitted - C) < 1e-7
+    assert np.max(np.abs(res)) < 1e-6
+    # Without undoing the distortion the same pixels give a different centre.
+    wrong, _ = fit_center(edge, R, K, None)
+    assert np.linalg.norm(wrong - C) > 1e-3
+
+
+def test_topk_is_the_kth_largest():
+    rng = np.random.default_rng(0)
+    stack = rng.random((9, 5, 4)).astype(np.float32)
+    acc = TopK(3)
+    for img in stack:
+        acc.add(img)
+    assert np.array_equal(acc.result(), np.sort(stack, axis=0)[-3])
+
+
+@pytest.mark.parametrize("which", ["plain", "distorted"])
+def test_detection_finds_four_spheres_to_a_tenth_of_a_pixel(which, request):
+    sc, pct = request.getfixturevalue(which)
+    res = detect_spheres(pct, sc.radius, sc.K, sc.distortion)
+    assert len(res.spheres) == 4
+    truth = sc.centers_camera
+    idx = _match([s.center for s in res.spheres], truth)
+    assert sorted(idx) == [0, 1, 2, 3]
+    for s, j in zip(res.spheres, idx, strict=True):
+        px = rays_to_pixels(np.stack([s.center, truth[j]]), sc.K, sc.distortion)
+        # Silhouettes alone (eq. 1): a twentieth of a pixel laterally, ~0.3 % in depth.
+        assert np.linalg.norm(px[0] - px[1]) < 0.05
+        assert abs(np.linalg.norm(s.center) / np.linalg.norm(truth[j]) - 1) < 3e-3
+        assert s.edge_residual_px < 0.2
+    # The stage frame from the fitted centres is the scene's own frame.
+    # (Depth is the weakest: a 0.2 % radius error tilts the stage by ~0.3° here; the shading
+    # calibration of ffls.lights fixes it, see tests/test_lights.py.)
+    assert np.all(angle_between_deg(res.stage.axes_camera, sc.stage.axes_camera) < 0.6)
+
+
+def test_hints_override_detection(plain):
+    sc, pct = plain
+    hints = [[round(v, 0) for v in c] for c in sc.circles()[:3]]  # rough, and only three
+    res = detect_spheres(pct, sc.radius, sc.K, sc.distortion, hints=hints)
+    assert res.hinted and len(res.spheres) == 3
+    idx = _match([s.center for s in res.spheres], sc.centers_camera)
+    assert sorted(idx) == [0, 2, 3] or len(set(idx)) == 3
+
+
+def test_a_round_object_of_another_size_is_not_a_sphere():
+    # A large grey ball in the middle (the "object"): 2.4 × the spheres' image radius.
+    sc = Scene(occluders=[((0.0, 0.0, 0.035), 0.06, 0.5)])
+    res = detect_spheres(_percentile(sc, n=12), sc.radius, sc.K)
+    assert len(res.spheres) == 4
+    assert all(s.circle_px[2] < 20 for s in res.spheres)
+
+
+def test_sphere_pixels_geometry():
+    sc = Scene(distortion=DISTORTION)
+    C = sc.centers_camera[0]
+    sp = sphere_pixels(C, sc.radius, sc.K, sc.distortion, (sc.height, sc.width),
+                       box_footprint(4), min_cos_view=0.3)
+    assert len(sp) > 200
+    assert np.allclose(np.linalg.norm(sp.normals, axis=-1), 1.0)
+    assert np.allclose(np.linalg.norm(sp.points - C, axis=-1), sc.radius)
+    assert np.all(sp.cos_view >= 0.3)
+    # The sub-rays really pass through their pixels' footprints.
+    uv = rays_to_pixels(sp.points.reshape(-1, 3), sc.K, sc.distortion).reshape(len(sp), -1, 2)
+    centre = np.stack([sp.cols, sp.rows], axis=-1)[:, None, :]
+    assert np.allclose(uv - centre, box_footprint(4).offsets[None], atol=1e-6)
+    # Moving the sphere keeps the rays and moves the geometry with it.
+    moved = sp.moved(C + [1e-4, 0, 0], sc.radius)
+    assert np.allclose(moved.rays, sp.rays)
+    assert np.allclose(np.linalg.norm(moved.points - C - [1e-4, 0, 0], axis=-1), sc.radius)
+
+
+def test_intersection_and_footprints():
+    t, hit = intersect_sphere(np.array([[0, 0, 1.0], [1.0, 0, 0]]), [0, 0, 2.0], 0.5)
+    assert hit.tolist() == [True, False] and t[0] == pytest.approx(1.5)
+    g = gaussian_footprint(0.5, 6)
+    assert g.weights.sum() == pytest.approx(1.0) and g.reach == pytest.approx(1.0 - 1 / 6)
+    assert footprint_from_name("center").offsets.shape == (1, 2)
+    assert footprint_from_name("box3").weights.shape == (9,)
+    with pytest.raises(ValueError, match="unknown pixel footprint"):
+        footprint_from_name("round")
