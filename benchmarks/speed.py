@@ -35,12 +35,12 @@ from ffls import relight as rl
 from ffls import weights as wt
 
 
-def median_time(fn, repeats: int) -> float:
+def median_time(fn, repeats: int, clock=time.perf_counter) -> float:
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(clock() - t0)
     return statistics.median(times)
 
 
@@ -98,16 +98,20 @@ def main(argv: list[str] | None = None) -> int:
             field16 = fl.ReflectanceField(mm, field32.images, 1, args.pixels, np.ones(n))
             rl.relight_field(field16, w)  # warm the page cache
             t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats)
+            # CPU seconds (all threads): the work itself, insensitive to other processes
+            c16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3, time.process_time)
+            c32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), 3, time.process_time)
             # the two agree (float16 rounding only)
             a = rl.relight_field(field16, w)
             b = rl.relight_field(field32, w)
             err = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
             del field16, mm
         row = (n, data.nbytes / 1e9, t_read, t32, t32 / t_read, t16, t16 / t32,
-               t8 / (8 * t32), err)
+               t8 / (8 * t32), err, c32, c16)
         rows.append(row)
         print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {row[4]:>9.3f} "
-              f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e})")
+              f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e}; "
+              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f})")
         del data, field32
 
     env = em.procedural_envmap("sun", 1024)
