@@ -34,13 +34,17 @@ from ffls import field as fl
 from ffls import relight as rl
 from ffls import weights as wt
 
+BEST: dict[str, float] = {}  # best-of-repeats of the last median_time call per label
 
-def median_time(fn, repeats: int, clock=time.perf_counter) -> float:
+
+def median_time(fn, repeats: int, clock=time.perf_counter, label: str | None = None) -> float:
     times = []
     for _ in range(repeats):
         t0 = clock()
         fn()
         times.append(clock() - t0)
+    if label:
+        BEST[label] = min(times)
     return statistics.median(times)
 
 
@@ -75,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--counts", type=int, nargs="+", default=[200, 500])
     ap.add_argument("--pixels", type=int, default=1_000_000)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
     pool = ThreadPoolExecutor(2)
     load = os.getloadavg()[0]
@@ -89,15 +93,17 @@ def main(argv: list[str] | None = None) -> int:
         w = np.random.default_rng(1).random((n, 3))
         field32 = fl.ReflectanceField(data, tuple(map(str, range(n))), 1, args.pixels,
                                       np.ones(n))
-        t_read = median_time(lambda d=data: read_pass(pool, d), args.repeats)
-        t32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), args.repeats)
+        t_read = median_time(lambda d=data: read_pass(pool, d), args.repeats, label="read")
+        t32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), args.repeats,
+                          label="f32")
         w8 = np.random.default_rng(2).random((8, n, 3))
         t8 = median_time(lambda f=field32, w=w8: rl.relight_field(f, w), max(2, args.repeats // 2))
         with tempfile.TemporaryDirectory() as tmp:
             mm = float16_cache(data, Path(tmp))
             field16 = fl.ReflectanceField(mm, field32.images, 1, args.pixels, np.ones(n))
             rl.relight_field(field16, w)  # warm the page cache
-            t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats)
+            t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats,
+                              label="f16")
             # CPU seconds (all threads): the work itself, insensitive to other processes
             c16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3, time.process_time)
             c32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), 3, time.process_time)
@@ -111,7 +117,9 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {row[4]:>9.3f} "
               f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e}; "
-              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f})")
+              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f}; best of {args.repeats}: "
+              f"f32/read {BEST['f32'] / BEST['read']:.3f}, "
+              f"f16/f32 {BEST['f16'] / BEST['f32']:.3f})")
         del data, field32
 
     env = em.procedural_envmap("sun", 1024)
@@ -119,11 +127,14 @@ def main(argv: list[str] | None = None) -> int:
     lights = cv.normalize(rng.normal(size=(500, 3)))
     lights[:, 2] = np.abs(lights[:, 2])
     wt.voronoi_weights(lights, env)  # warm-up
-    t_w = median_time(lambda: wt.voronoi_weights(lights, env, "upper"), max(args.repeats, 7))
+    t_w = median_time(lambda: wt.voronoi_weights(lights, env, "upper"), max(args.repeats, 7),
+                      label="weights")
     t_wf = median_time(lambda: wt.voronoi_weights(lights, env, "full"), max(args.repeats, 7))
+    c_w = median_time(lambda: wt.voronoi_weights(lights, env, "upper"), 5, time.process_time)
     t_geo = median_time(lambda: em.layout_geometry("latlong", 512, 1024), 3)
-    print(f"weights, 1024×512 map, 500 lights: upper hemisphere {t_w:.3f} s, full sphere "
-          f"{t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s)")
+    print(f"weights, 1024×512 map, 500 lights: upper hemisphere {t_w:.3f} s (best "
+          f"{BEST['weights']:.3f} s, CPU {c_w:.3f} s), "
+          f"full sphere {t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s)")
     print(f"1-min load average at the end {os.getloadavg()[0]:.1f}")
     ok = (all(r[4] <= 1.15 for r in rows) and all(r[6] <= 2.0 for r in rows) and t_w <= 0.1)
     print("targets (f32/read ≤ 1.15, f16/f32 ≤ 2, weights ≤ 0.1 s):", "met" if ok else "NOT met")

@@ -160,6 +160,30 @@ def test_an_internal_error_is_one_line_and_debug_shows_the_traceback(tmp_path, m
         main(["report", str(cap), "--debug"])
 
 
+def test_repeated_warnings_collapse_to_one_line_each(tmp_path, monkeypatch, capsys):
+    import warnings
+
+    import ffls.report as report_pkg
+    from ffls.cli.main import main
+
+    cap = bare_capture(tmp_path / "cap")
+
+    def warns(inputs, out=None, **kw):
+        for k in range(5):
+            warnings.warn(f"/x/{k}.png: 8-bit photo without a response curve", stacklevel=1)
+        warnings.warn("/x/map.png: environment map decoded as sRGB", stacklevel=1)
+        return Path(out or cap / "report.html")
+
+    monkeypatch.setattr(report_pkg, "build_report", warns)
+    assert main(["report", str(cap), "--no-relight", "-q"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == [
+        "ffls report: warning: /x/0.png: 8-bit photo without a response curve",
+        "ffls report: warning: /x/map.png: environment map decoded as sRGB",
+        "ffls report: warning: 4 more like that (8-bit photo without a response curve)",
+    ], err
+
+
 # --------------------------------------------------------------------------------------------
 # Bad input that stops a run: one line naming the file
 # --------------------------------------------------------------------------------------------
@@ -170,6 +194,7 @@ fx = 200.0
 fy = 200.0
 cx = 15.5
 cy = 11.5
+response = "srgb"
 
 [spheres]
 radius = 0.03

@@ -14,6 +14,7 @@ import re
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -35,8 +36,14 @@ def ffls(*args) -> tuple[subprocess.CompletedProcess, float]:
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo") / "out"
-    proc, first = ffls("demo", out, *ARGS)
+    from ffls.envmap import make_procedural
+
+    base = tmp_path_factory.mktemp("demo")
+    out = base / "out"
+    # an extra map given as a file (not procedural): relit, rendered as truth, and matched
+    extra = base / "mywindows.exr"
+    io.write_exr(extra, make_procedural("windows", 256)[:, ::-1].copy())  # windows on the left
+    proc, first = ffls("demo", out, *ARGS, "--envmap", extra)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "Traceback" not in proc.stderr
     snapshot = {p.relative_to(out): p.read_bytes()
@@ -51,10 +58,11 @@ def test_demo_writes_a_complete_report(demo):
     for sid in ("summary", "overview", "lights", "errors", "voronoi", "gallery", "subset",
                 "timings"):
         assert f'<section id="{sid}">' in html, sid
-    for name in ("artificial", "ceiling", "windows", "overcast"):
+    for name in ("artificial", "ceiling", "windows", "overcast", "mywindows"):
         assert f"light map &#x27;{name}&#x27;" in html or f"light map '{name}'" in html
         assert io.read_image(out / "relit" / f"{name}.exr").shape == (72, 96)
-        assert (out / "envmaps" / f"{name}.exr").is_file()
+        assert name == "mywindows" or (out / "envmaps" / f"{name}.exr").is_file()
+    assert html.count("ground truth (rendered under the map)") == 5  # every map has its truth
     assert (out / "relit" / "artificial-10.exr").is_file()  # figure 9's subset
     assert len(re.findall(r"<img ", html)) >= 15
     gallery = out / "gallery.png"
@@ -81,16 +89,22 @@ def test_demo_light_directions_match_the_truth(demo):
 def test_demo_relit_images_match_renders_under_the_same_maps(demo):
     out = demo[0]
     truth = json.loads((out / "capture" / "truth.json").read_text())
+    assert len(truth["envmaps"]) == 5
     for entry in truth["envmaps"]:
-        name = entry["source"].split(":", 1)[1]
+        name = Path(entry["source"]).stem if entry["source"].endswith(".exr") \
+            else entry["source"].split(":", 1)[1]
         relit = io.read_image(out / "relit" / f"{name}.exr").pixels.astype(np.float64)
         ref = io.read_image(out / "capture" / entry["image"]).pixels.astype(np.float64)
-        # energy: the weights integrate the map exactly, irradiance is estimated per photo
+        # Energy.  The weights integrate each map exactly; what remains is the irradiance
+        # estimated per photo and, for maps with small bright sources, light borrowed from the
+        # nearest of only 30 directions.  The smooth overcast sky isolates the first: a 20 %
+        # irradiance error (a wrong sphere albedo) fails it.
         ratio = relit.sum() / ref.sum()
-        assert 0.85 < ratio < 1.15, (name, ratio)
+        lo, hi = (0.93, 1.07) if name == "overcast" else (0.75, 1.35)
+        assert lo < ratio < hi, (name, ratio)
         # 30 photos interpolate shadows coarsely (figure 9): bound the error, not demand zero
         rel = np.sqrt(np.sum((relit - ref) ** 2) / np.sum(ref ** 2))
-        assert rel < 0.5, (name, rel)
+        assert rel < (0.2 if name == "overcast" else 0.5), (name, rel)
 
 
 @pytest.mark.slow
@@ -101,3 +115,17 @@ def test_demo_rerun_is_quick_and_identical(demo):
     assert second < max(0.5 * first, 20.0), (first, second)
     for rel, data in snapshot.items():
         assert (out / rel).read_bytes() == data, f"{rel} changed on a cached rerun"
+
+
+@pytest.mark.slow
+def test_report_of_the_demo_capture_uses_its_truth_maps(demo, tmp_path):
+    out = demo[0]
+    html_path = tmp_path / "again.html"
+    proc, _ = ffls("report", out / "capture", "-o", html_path, "--no-embed", "--subset", "10",
+                   "-q")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    html = html_path.read_text()
+    # no --envmap: the maps of truth.json, each with its ground truth beside the relit image
+    assert html.count("ground truth (rendered under the map)") == 5
+    pictures = re.findall(r'<img src="([^"]+)"', html)
+    assert pictures and all((tmp_path / p).is_file() for p in pictures)

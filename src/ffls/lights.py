@@ -90,6 +90,9 @@ class LightsParams:
         errors, else the light is taken as distant (position null).
     far_factor : float — a light farther than this many times the spheres' distance from the
         scene centre is distant too (its position would mean nothing).
+    emitter : str — a near light's emission: ``"lambertian"`` (a panel or diffuser aimed at the
+        scene centre, as the paper's 10 cm light: intensity ∝ cos of the angle off its axis)
+        or ``"isotropic"`` (a bare bulb).
     min_spheres : int or None — fewest good spheres for a photo to be accepted (default
         min(2, number of spheres)).
     min_lit_pixels : int — fewest lit, unsaturated pixels for a sphere to count.
@@ -120,6 +123,7 @@ class LightsParams:
     near: bool = True
     near_significance: float = 4.0
     far_factor: float = 50.0
+    emitter: str = "lambertian"
     min_spheres: int | None = None
     min_lit_pixels: int = 25
     max_disagreement_deg: float = 3.0
@@ -171,9 +175,62 @@ class SphereFit:
     saturated_pixels: int = 0
 
 
-def bounce_factor(sp: SpherePixels, up: NDArray) -> FloatArray:
-    """(M,) Σⱼ wⱼ (1 − Nⱼ·up)/2: the view factor of the floor plane from each pixel's footprint."""
-    return np.einsum("ms,s->m", 0.5 * (1.0 - sp.normals @ np.asarray(up, float)), sp.weights)
+def bounce_factor(
+    sp: SpherePixels,
+    up: NDArray,
+    center: NDArray | None = None,
+    radius: float | None = None,
+    light: NDArray | None = None,
+    n_rings: int = 6,
+    n_sectors: int = 16,
+) -> FloatArray:
+    """(M,) how much of the lit floor each pixel's footprint sees (the floor bounce's shape).
+
+    The view factor of the whole floor plane below from a surface point with normal N is
+    (1 − N·up)/2 (the sphere-to-plane form factor, Sillion & Puech 1994).  When `light` is
+    given, the part of the floor in the sphere's own shadow sends nothing back, and its form
+    factor is subtracted: the shadow of a sphere resting on the floor under a light from L
+    is the ellipse where the cylinder of radius R about the axis through C along L meets the
+    floor (semi-axes R/(L·up) along L's horizontal direction and R across), integrated by
+    equal-area samples, dF = max(0, N·(x − P)) ((P − x)·up) / (π |x − P|⁴) dA.  The shadow is
+    what the lower half of a sphere sees most of, so a uniform floor overstates the bounce
+    there by up to a half.
+
+    Parameters
+    ----------
+    sp : SpherePixels; up : (3,) — camera frame.
+    center, radius : the sphere (needed with `light`).
+    light : (3,) unit direction towards the light from the sphere, camera frame, optional.
+    """
+    up = np.asarray(up, dtype=np.float64)
+    uniform = np.einsum("ms,s->m", 0.5 * (1.0 - sp.normals @ up), sp.weights)
+    if light is None or center is None or radius is None:
+        return uniform
+    L = normalize(light)
+    lu = float(L @ up)
+    if lu <= 0.02:
+        return uniform  # a light at the horizon lights no floor (and the factor is unused)
+    C = np.asarray(center, dtype=np.float64)
+    S0 = C - (radius / lu) * L  # shadow centre on the floor plane (x − C)·up = −R
+    horizontal = L - lu * up
+    u1 = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else _tangent_basis(up)[0]
+    u2 = np.cross(up, u1)
+    a, b = radius / lu, radius
+    rho = np.sqrt((np.arange(n_rings) + 0.5) / n_rings)
+    phi = 2 * np.pi * (np.arange(n_sectors) + 0.5) / n_sectors
+    rr, pp = np.meshgrid(rho, phi, indexing="ij")
+    X = (S0[None] + (a * rr * np.cos(pp)).reshape(-1, 1) * u1[None]
+         + (b * rr * np.sin(pp)).reshape(-1, 1) * u2[None])          # (Q, 3)
+    dA = np.pi * a * b / X.shape[0]
+    P = np.einsum("msk,s->mk", sp.points, sp.weights)                # (M, 3)
+    N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
+    # Component by component: (M, Q) arrays, no (M, Q, 3) temporaries.
+    vx, vy, vz = (X[None, :, i] - P[:, i, None] for i in range(3))
+    r2 = vx * vx + vy * vy + vz * vz
+    cos_p = np.maximum(vx * N[:, 0, None] + vy * N[:, 1, None] + vz * N[:, 2, None], 0.0)
+    cos_x = np.maximum(-(vx * up[0] + vy * up[1] + vz * up[2]), 0.0)
+    shadow = (cos_p * cos_x / (r2 * r2)).sum(axis=1) * (dA / np.pi)
+    return np.maximum(uniform - shadow, 0.0)
 
 
 def fit_sphere_light(
@@ -184,6 +241,8 @@ def fit_sphere_light(
     params: LightsParams = LightsParams(),
     index: int = 0,
     bounce: float = 0.0,
+    center: NDArray | None = None,
+    radius: float | None = None,
 ) -> SphereFit:
     """Fit the light of one sphere: eq. (2), then the footprint model (module docstring).
 
@@ -194,6 +253,7 @@ def fit_sphere_light(
     sp : SpherePixels — the sphere's pixel geometry (camera frame).
     up_camera : (3,) float — the stage's up axis (z) in camera coordinates.
     bounce : float — the sphere's calibrated floor-bounce coefficient κ (kept fixed).
+    center, radius : the sphere, camera frame — to leave its own shadow out of the bounce.
 
     Returns
     -------
@@ -230,7 +290,7 @@ def fit_sphere_light(
         return fit
     up = np.asarray(up_camera, dtype=np.float64)
     kappa = float(bounce) if params.bounce else 0.0
-    Fg = bounce_factor(sp, up)[good]
+    Fg = bounce_factor(sp, up, center, radius, g0 / np.linalg.norm(g0) if kappa else None)[good]
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -366,6 +426,7 @@ def fit_joint(
     params: LightsParams = LightsParams(),
     bounces: NDArray | None = None,
     fit_distance: bool = True,
+    _pass: int = 0,
 ) -> JointFit:
     """One light for all spheres: the near-light model of the module docstring.
 
@@ -398,7 +459,14 @@ def fit_joint(
         N_list.append(sp.normals[good])
         OP_list.append(O[None, None] - sp.points[good])
         y_list.append(np.asarray(y, np.float64)[good])
-        F_list.append(bounce_factor(sp, up)[good])
+        if kappa[k] > 0:
+            # The bounce's shape depends on where the sphere's own shadow falls, so on the
+            # light: taken at the start direction, and refitted once if the fit moved it.
+            radius = float(np.linalg.norm(sp.points[0, 0] - centers[k]))
+            at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
+            F_list.append(bounce_factor(sp, up, centers[k], radius, at_sphere)[good])
+        else:
+            F_list.append(np.zeros(int(good.sum())))
         k_list.append(np.full(int(good.sum()), k))
     N = np.concatenate(N_list)
     OP = np.concatenate(OP_list)
@@ -412,6 +480,7 @@ def fit_joint(
     e1, e2 = _tangent_basis(d0)
     use_a = params.ambient
     n_geo = 3 if fit_distance else 2
+    facing = params.emitter == "lambertian" and fit_distance
 
     def split(x: FloatArray):
         w = x[2] if fit_distance else 0.0
@@ -432,8 +501,16 @@ def fit_joint(
         vn = np.sqrt(vn2)
         nv = np.einsum("msk,msk->ms", N, v)
         on = nv > 0
-        inv3 = 1.0 / (vn2 * vn)
-        direct = (np.where(on, nv, 0.0) * inv3) @ wts   # (M,)
+        nvp = np.where(on, nv, 0.0)
+        if facing:
+            # A Lambertian emitter aimed at the scene centre: its intensity towards P falls
+            # as the cosine d·v/|v| (v ∝ X − P, d the emitter's axis).
+            q = v @ d
+            inv4 = 1.0 / (vn2 * vn2)
+            direct = (nvp * q * inv4) @ wts
+        else:
+            inv3 = 1.0 / (vn2 * vn)
+            direct = (nvp * inv3) @ wts                  # (M,)
         vc = d[None] + w * C_off                         # (K, 3)
         vcn = np.linalg.norm(vc, axis=-1)
         vcu = vc @ up
@@ -442,11 +519,19 @@ def fit_joint(
         pred = s[kid] * shape + a[kid]
         if not want_jac:
             return pred, None
-        # d(max(0, N·v)/|v|³)/dv = on · (N/|v|³ − 3 (N·v) v/|v|⁵)
-        coef = np.where(on, 1.0, 0.0) * inv3
-        coef2 = np.where(on, 3.0 * nv * inv3 / vn2, 0.0)
-        dterm_dv = coef[..., None] * N - coef2[..., None] * v            # (M, S, 3)
-        g_v = np.einsum("msk,s->mk", dterm_dv, wts)                      # (M, 3)
+        if facing:
+            # d(max(0, N·v)(d·v)/|v|⁴)/dv = on (N q + (N·v) d)/|v|⁴ − 4 (N·v) q v/|v|⁶,
+            # plus the explicit (N·v) v/|v|⁴ for d itself.
+            onf = on.astype(np.float64)
+            dterm_dv = ((onf * q * inv4)[..., None] * N + (nvp * inv4)[..., None] * d
+                        - (4.0 * nvp * q * inv4 / vn2)[..., None] * v)
+            g_v = np.einsum("msk,s->mk", dterm_dv + (nvp * inv4)[..., None] * v, wts)
+        else:
+            # d(max(0, N·v)/|v|³)/dv = on · (N/|v|³ − 3 (N·v) v/|v|⁵)
+            coef = np.where(on, 1.0, 0.0) * inv3
+            coef2 = np.where(on, 3.0 * nv * inv3 / vn2, 0.0)
+            dterm_dv = coef[..., None] * N - coef2[..., None] * v        # (M, S, 3)
+            g_v = np.einsum("msk,s->mk", dterm_dv, wts)                  # (M, 3)
         dbu = (kappa * (vcu > 0))[:, None] * (up[None] / vcn[:, None] ** 3
                                               - 3.0 * (vcu / vcn**5)[:, None] * vc)  # (K, 3)
         P_t = (np.eye(3) - np.outer(d, d)) / dn
@@ -488,6 +573,9 @@ def fit_joint(
         # A light behind the scene centre or inside the spheres' region is no near light.
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, 0.0, s,
                          params, bounces, fit_distance=False)
+    if _pass == 0 and np.any(kappa > 0) and angle_between_deg(d, d0) > 0.01:
+        return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, w, s,
+                         params, bounces, fit_distance, _pass=1)
     if fit_distance:
         J = res.jac
         dof = max(len(y) - len(res.x), 1)
@@ -538,8 +626,9 @@ def estimate_light(
     values = [lum[sp.rows, sp.cols].astype(np.float64) for sp in pixels]
     sats = [sat[sp.rows, sp.cols] for sp in pixels]
     kappa = np.array([s.bounce for s in spheres.spheres])
-    fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k])
-            for k, (v, s, sp) in enumerate(zip(values, sats, pixels, strict=True))]
+    fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius)
+            for k, (v, s, sp, sph) in enumerate(zip(values, sats, pixels, spheres.spheres,
+                                                    strict=True))]
     centers = np.array([s.center for s in spheres.spheres])
     O = stage.origin_camera
     total_sat = int(sum(f.saturated_pixels for f in fits))
@@ -656,6 +745,7 @@ def refine_center(
     params: LightsParams = LightsParams(),
     bounce: float = 0.0,
     free_lights: bool = True,
+    emitter_axes: NDArray | None = None,
 ) -> tuple[FloatArray, float, float]:
     """Refine one sphere's centre (and its floor-bounce κ) from its shading in J photos.
 
@@ -679,6 +769,9 @@ def refine_center(
     up_camera : (3,); bounce : start κ.
     free_lights : bool — False keeps each photo's light direction as given (then a bias common
         to all spheres' centres survives: the lights were estimated with them).
+    emitter_axes : (J, 3) unit, optional — for ``params.emitter == "lambertian"``, the axis of
+        each near light (from the scene centre towards it); its intensity falls as the cosine
+        off that axis.
 
     Returns
     -------
@@ -699,6 +792,8 @@ def refine_center(
         E1[j], E2[j] = _tangent_basis(D0[j])
     wR = np.asarray(inverse_distances, dtype=np.float64) * radius
     wts = sp.weights
+    facing = params.emitter == "lambertian" and emitter_axes is not None and np.any(wR > 0)
+    A_e = normalize(emitter_axes) if facing else None
     use_k = params.bounce
     # The centre moves across the line of sight, and along it only with `calibrate_depth`:
     # depth changes the shading little, so interreflections the model misses can pull it.
@@ -709,10 +804,17 @@ def refine_center(
     n_c = basis.shape[1]
     n_glob = n_c + int(use_k)
 
+    # The sphere's own shadow on the floor, per photo, at the start geometry (it moves little).
+    uniform0 = bounce_factor(sp, up)
+    shadow = np.zeros((J, M))
+    if use_k:
+        for j in range(J):
+            shadow[j] = uniform0 - bounce_factor(sp, up, c0, radius, D0[j])
+
     def evaluate(x: FloatArray) -> FloatArray:
         geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)
         N = geo.normals                                       # (M, S, 3)
-        F = bounce_factor(geo, up)                            # (M,)
+        F = bounce_factor(geo, up)[None] - shadow             # (J, M)
         kappa = x[n_c] if use_k else 0.0
         if free_lights:
             t = x[n_glob:].reshape(J, 2)
@@ -723,8 +825,14 @@ def refine_center(
         # Point light at distance 1/w from the centre: v = d − wR N (units of distance).
         nv = nd - wR[:, None, None]
         vn2 = 1.0 - 2.0 * wR[:, None, None] * nd + wR[:, None, None] ** 2
-        direct = (np.maximum(nv, 0.0) / (vn2 * np.sqrt(vn2))) @ wts     # (J, M)
-        shape = direct + kappa * np.maximum(D @ up, 0.0)[:, None] * F[None]
+        if facing:
+            # Emitter cosine (axis · v)/|v| with v = d − wR N.
+            q = (np.einsum("jk,jk->j", D, A_e)[:, None, None]
+                 - wR[:, None, None] * np.einsum("msk,jk->jms", N, A_e))
+            direct = (np.maximum(nv, 0.0) * q / (vn2 * vn2)) @ wts           # (J, M)
+        else:
+            direct = (np.maximum(nv, 0.0) / (vn2 * np.sqrt(vn2))) @ wts     # (J, M)
+        shape = direct + kappa * np.maximum(D @ up, 0.0)[:, None] * F
         cols = [shape] + ([np.ones_like(shape)] if params.ambient else [])
         A = np.stack(cols, axis=-1) * Wm[..., None]                      # (J, M, p)
         AtA = np.einsum("jmp,jmq->jpq", A, A) + 1e-12 * np.eye(len(cols))[None]
@@ -814,7 +922,7 @@ def calibrate_spheres(
                     continue
                 if e.per_sphere[k]["lit_pixels"] < 0.2 * len(sp_all):
                     continue
-                d = np.asarray(e.direction_camera)
+                d = axis = np.asarray(e.direction_camera)
                 if e.position_camera is not None:
                     to_light = np.asarray(e.position_camera) - sph.center
                     dist = float(np.linalg.norm(to_light))
@@ -823,7 +931,7 @@ def calibrate_spheres(
                     w = 0.0
                 lum = luminance(rad)[sp.rows, sp.cols].astype(np.float64)
                 ok = np.isfinite(lum) & ~np.asarray(sat)[sp.rows, sp.cols]
-                rows.append((lum, ok, d, w))
+                rows.append((lum, ok, d, w, axis))
             step += 1
             if progress:
                 progress(step, steps)
@@ -834,8 +942,9 @@ def calibrate_spheres(
             U = np.array([r[1] for r in rows])
             Dd = np.array([r[2] for r in rows])
             Ww = np.array([r[3] for r in rows])
+            axes = np.array([r[4] for r in rows])
             c_new, kappa, rel = refine_center(sp, sph.center, sph.radius, Y, U, Dd, Ww, up,
-                                              params, sph.bounce)
+                                              params, sph.bounce, emitter_axes=axes)
             sil = sph.silhouette_center if sph.silhouette_center is not None else sph.center
             px = rays_to_pixels(np.stack([c_new, sil]), current.K, current.distortion)
             shifts[k] = float(np.linalg.norm(px[0] - px[1]))

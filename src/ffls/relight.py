@@ -19,7 +19,6 @@ the Voronoi cells and light directions, and the resampled light map — are `hem
 from __future__ import annotations
 
 import os
-import threading
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -36,8 +35,16 @@ from ffls.weights import assign_texels, light_weights
 
 ProgressCallback = Callable[[int, int], None]
 
-# Pixels per float16 block: 4096 × N float32 scratch stays in L2/L3 for N ≤ 500 (measured best).
-FLOAT16_BLOCK = 4096
+# Bytes of float32 scratch per float16 block: ~1.3 MB keeps the decoded block in this machine's
+# L2 (measured: 0.45–0.48 ns of CPU per value at N = 200 and 500, against 0.62–0.66 with blocks
+# four to eight times larger).
+FLOAT16_BLOCK_BYTES = 1_300_000
+
+
+def float16_block(n: int) -> int:
+    """Pixels per decoded block for an N-photo float16 field (a power of two, 256…8192)."""
+    target = FLOAT16_BLOCK_BYTES / (4 * max(n, 1))
+    return int(2 ** np.clip(np.round(np.log2(max(target, 1.0))), 8, 13))
 TONEMAPS = ("none", "reinhard", "filmic")
 
 
@@ -95,6 +102,7 @@ def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDAr
 
     n = ws.shape[1]
     npix = field.n_pixels
+    block = float16_block(n)
     # bits << 13 of a positive normal float16 read as float32 is value · 2⁻¹¹²: put 2¹¹² into
     # the weights when they stay finite in float32, else decode exactly with an exponent add.
     big = float(np.max(np.abs(ws), initial=0.0)) * 2.0 ** 112
@@ -102,24 +110,31 @@ def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDAr
     factor = 2.0 ** 112 if shifted else 1.0
     wf = [np.ascontiguousarray(ws[:, :, c] * factor, dtype=np.float32) for c in range(3)]
     offset = [field.offset * ws[:, :, c].sum(axis=1) for c in range(3)]  # (K,) per channel
-    local = threading.local()
     data = field.data
     if isinstance(data, np.memmap):  # a plain view: slicing a memmap subclass costs per block
         data = np.ndarray(data.shape, data.dtype, buffer=data)
 
-    def job(task: tuple[int, int]) -> None:
-        c, p0 = task
-        p1 = min(p0 + FLOAT16_BLOCK, npix)
-        buf = getattr(local, "buf", None)
-        if buf is None:
-            buf = local.buf = np.empty((n, FLOAT16_BLOCK), dtype=np.uint32)
-        b = buf[:, : p1 - p0]
-        np.left_shift(data[c][:, p0:p1].view(np.uint16), 13, out=b, dtype=np.uint32)
-        if not shifted:
-            b += np.uint32(112 << 23)  # exact float16 → float32 for positive normals
-        np.matmul(wf[c], b.view(np.float32), out=out[c, :, p0:p1])
+    def job(task: tuple[int, int, int]) -> None:
+        # One task per thread and channel: a thread-pool dispatch per block costs more than
+        # the block's own work (thousands of blocks per call).
+        c, start, stop = task
+        buf = np.empty((n, block), dtype=np.uint32)
+        src = data[c]
+        w = wf[c]
+        dst = out[c]
+        for p0 in range(start, stop, block):
+            p1 = min(p0 + block, stop)
+            b = buf[:, : p1 - p0]
+            np.left_shift(src[:, p0:p1].view(np.uint16), 13, out=b, dtype=np.uint32)
+            if not shifted:
+                b += np.uint32(112 << 23)  # exact float16 → float32 for positive normals
+            np.matmul(w, b.view(np.float32), out=dst[:, p0:p1])
 
-    tasks = [(c, p0) for c in range(3) for p0 in range(0, npix, FLOAT16_BLOCK)]
+    # Contiguous pixel ranges, a multiple of the block, a few per thread for balance.
+    parts = max(1, 2 * threads)
+    step = -(-npix // parts)
+    step = -(-step // block) * block
+    tasks = [(c, s0, min(s0 + step, npix)) for c in range(3) for s0 in range(0, npix, step)]
     with threadpool_limits(1, "blas"):
         if threads <= 1:
             for t in tasks:

@@ -67,12 +67,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     if args.jobs is not None and args.jobs < 1:
         parser.error("--jobs must be at least 1")
-    if not args.debug:
-        import warnings
+    import warnings
 
+    repeats: dict[str, int] = {}
+    shown = warnings.showwarning
+    if not args.debug:
         def one_line(message, category, filename, lineno, file=None, line=None) -> None:
+            # One line per distinct problem: "photo1: X", "photo2: X" … show the first only.
             text = " ".join(str(message).split())
-            print(f"ffls {args.command}: warning: {text}", file=sys.stderr)
+            problem = text.split(": ", 1)[-1]
+            repeats[problem] = repeats.get(problem, -1) + 1
+            if repeats[problem] == 0:
+                print(f"ffls {args.command}: warning: {text}", file=sys.stderr)
 
         warnings.showwarning = one_line
     try:
@@ -104,6 +110,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"ffls {args.command}: internal error ({text}); please report it — --debug "
               "shows the traceback", file=sys.stderr)
         return 1
+    finally:
+        warnings.showwarning = shown
+        for problem, n in repeats.items():
+            if n > 0:
+                short = problem if len(problem) <= 60 else problem[:57] + "..."
+                print(f"ffls {args.command}: warning: {n} more like that ({short})",
+                      file=sys.stderr)
 
 
 def entry() -> None:  # pragma: no cover - console-script shim

@@ -29,7 +29,10 @@ from ffls.report.html import Picture, Row, Section, Table, Text, write_report
 ProgressCallback = Callable[[int, int], None]
 
 REPORT_NAME = "report.html"
-MAX_SHEET_PHOTOS = 400  # contact-sheet tiles; rejected photos are always shown
+# Contact-sheet tiles (evenly spaced; rejected photos are always shown) and photos averaged
+# for the overview: each is a full decode, so a 500-photo capture of 24 Mpx JPEGs stays quick.
+MAX_SHEET_PHOTOS = 160
+MEAN_PHOTOS = 24
 
 
 @dataclass
@@ -254,11 +257,12 @@ def overview_section(inp: ReportInputs, progress: ProgressCallback | None = None
         keep = sorted(chosen | {i for i, n in enumerate(names) if n in rejected})
     thumbs: list[NDArray[np.uint8] | None] = []
     linear: list[NDArray[np.float32] | None] = []
+    n_loads = len(keep) + min(MEAN_PHOTOS, len(photos))
     for k, i in enumerate(keep):
         img = _load_display(cap, photos[i])
         linear.append(None if img is None else fg.thumbnail(img, 64))
         if progress:
-            progress(k + 1, len(keep))
+            progress(k + 1, n_loads)
     shapes = [t.shape for t in linear if t is not None]
     common = max(set(shapes), key=shapes.count) if shapes else None
     ok_thumbs = [t for t in linear if t is not None and t.shape == common]
@@ -270,11 +274,14 @@ def overview_section(inp: ReportInputs, progress: ProgressCallback | None = None
     # The mean of evenly spaced accepted photos lights the object from everywhere at once.
     sphere_photos = list(cap.photos_for_spheres)
     usable = [i for i, n in enumerate(names) if n not in rejected]
-    pick = [usable[int(k * len(usable) / 24)] for k in range(min(24, len(usable)))]
+    pick = [usable[int(k * len(usable) / MEAN_PHOTOS)]
+            for k in range(min(MEAN_PHOTOS, len(usable)))]
     acc = None
     count = 0
-    for i in pick:
+    for k, i in enumerate(pick):
         img = _load_display(cap, sphere_photos[i])
+        if progress:
+            progress(len(keep) + k + 1, n_loads)
         if img is None or (acc is not None and img.shape != acc.shape):
             continue
         acc = img.astype(np.float64) if acc is None else acc + img
@@ -474,7 +481,9 @@ def timings_section(inp: ReportInputs) -> Section | None:
         return None
     return Section("timings", "Timings", [
         Picture("timings", fg.timings_figure(inp.timings)),
-        Table(("stage", "seconds"), tuple((n, f"{s:.2f}") for n, s in inp.timings)),
+        Table(("stage", "seconds"), tuple((n, f"{s:.2f}") for n, s in inp.timings),
+              "Wall-clock seconds of each stage in the run that wrote this report; a stage whose "
+              "results were already cached takes almost nothing."),
     ])
 
 
@@ -524,22 +533,30 @@ def build_report(inputs: ReportInputs, out: str | os.PathLike[str] | None = None
     """
     target = Path(out) if out is not None else inputs.capture.root / REPORT_NAME
     t0 = time.perf_counter()
-    builders = [overview_section, lights_section, truth_section, voronoi_section,
-                gallery_section, subset_section]
-    sections: list[Section] = []
+    builders = [lights_section, truth_section, voronoi_section, gallery_section, subset_section]
+    # One bar: the photos the overview reads, then one step per section and one for writing.
+    loads = min(len(inputs.capture.images), MAX_SHEET_PHOTOS) + min(len(inputs.capture.images),
+                                                                     MEAN_PHOTOS)
+    total = loads + len(builders) + 1
+
+    def photo_progress(done: int, n: int) -> None:
+        if progress:
+            progress(min(done, loads), total)
+
+    sections: list[Section] = [overview_section(inputs, photo_progress)]
     for k, build in enumerate(builders):
         s = build(inputs)
         if s is not None:
             sections.append(s)
         if progress:
-            progress(k + 1, len(builders) + 1)
+            progress(loads + k + 1, total)
     inputs.timings = [*inputs.timings, ("report figures", time.perf_counter() - t0)]
     t = timings_section(inputs)
     sections = [summary_section(inputs)] + sections + ([t] if t else [])
     name = title or f"ffls report — {inputs.capture.name or inputs.capture.root.name}"
     path = write_report(target, name, sections, embed=embed)
     if progress:
-        progress(len(builders) + 1, len(builders) + 1)
+        progress(total, total)
     return path
 
 
