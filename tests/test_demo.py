@@ -43,17 +43,18 @@ def demo(tmp_path_factory):
     # an extra map given as a file (not procedural): relit, rendered as truth, and matched
     extra = base / "mywindows.exr"
     io.write_exr(extra, make_procedural("windows", 256)[:, ::-1].copy())  # windows on the left
-    proc, first = ffls("demo", out, *ARGS, "--envmap", extra)
+    args = [*ARGS, "--envmap", extra]
+    proc, first = ffls("demo", out, *args)
     assert proc.returncode == 0, proc.stderr[-4000:]
     assert "Traceback" not in proc.stderr
     snapshot = {p.relative_to(out): p.read_bytes()
                 for p in [out / "capture" / "lights.json", *sorted((out / "relit").glob("*.exr"))]}
-    return out, first, snapshot, proc
+    return out, first, snapshot, proc, args
 
 
 @pytest.mark.slow
 def test_demo_writes_a_complete_report(demo):
-    out, _, _, proc = demo
+    out, _, _, proc, _ = demo
     html = (out / "report.html").read_text()
     for sid in ("summary", "overview", "lights", "errors", "voronoi", "gallery", "subset",
                 "timings"):
@@ -62,7 +63,8 @@ def test_demo_writes_a_complete_report(demo):
         assert f"light map &#x27;{name}&#x27;" in html or f"light map '{name}'" in html
         assert io.read_image(out / "relit" / f"{name}.exr").shape == (72, 96)
         assert name == "mywindows" or (out / "envmaps" / f"{name}.exr").is_file()
-    assert html.count("ground truth (rendered under the map)") == 5  # every map has its truth
+    # every map has its truth beside the relit image
+    assert html.count("<figcaption>ground truth (rendered under the map)") == 5
     assert (out / "relit" / "artificial-10.exr").is_file()  # figure 9's subset
     assert len(re.findall(r"<img ", html)) >= 15
     gallery = out / "gallery.png"
@@ -109,8 +111,8 @@ def test_demo_relit_images_match_renders_under_the_same_maps(demo):
 
 @pytest.mark.slow
 def test_demo_rerun_is_quick_and_identical(demo):
-    out, first, snapshot, _ = demo
-    proc, second = ffls("demo", out, *ARGS)
+    out, first, snapshot, _, args = demo
+    proc, second = ffls("demo", out, *args)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert second < max(0.5 * first, 20.0), (first, second)
     for rel, data in snapshot.items():
@@ -126,6 +128,6 @@ def test_report_of_the_demo_capture_uses_its_truth_maps(demo, tmp_path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     html = html_path.read_text()
     # no --envmap: the maps of truth.json, each with its ground truth beside the relit image
-    assert html.count("ground truth (rendered under the map)") == 5
+    assert html.count("<figcaption>ground truth (rendered under the map)") == 5
     pictures = re.findall(r'<img src="([^"]+)"', html)
     assert pictures and all((tmp_path / p).is_file() for p in pictures)

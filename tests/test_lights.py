@@ -190,6 +190,43 @@ def test_corrupt_photos_are_rejected_not_fatal(capture_dir, tmp_path):
     assert e.ok and e.image == "images/0004.exr"
 
 
+def test_a_sphere_partly_hidden_by_the_object_still_serves(tmp_path):
+    sc0 = Scene()
+    e = np.radians(sc0.elevation_deg)
+    blocker = (sc0.centers_stage[0] + 0.06 * np.array([np.cos(e), 0.0, np.sin(e)])
+               + [0.0, 0.012, 0.0])
+    sc = Scene(occluders=[(tuple(blocker), 0.01, 0.04)])
+    truth = write_capture(tmp_path, sc, spread_lights(12, seed=2), ss=4)
+    cap = load_capture(tmp_path)
+    spheres = prepare_spheres(cap, use_cache=False)
+    assert sum(len(s.excluded) > 0 for s in spheres.spheres) == 1
+    data = estimate_capture_lights(cap, spheres, jobs=1, use_cache=False)
+    assert all(e.ok for e in data.entries)
+    # Masked, the hidden part costs nothing (without the mask: 0.16° and the sphere dropped).
+    assert _errors(data, truth).max() < 0.05
+    assert sum(e.extra["spheres_used"] == 4 for e in data.entries) >= 10
+
+
+def test_a_single_hinted_sphere_is_enough(capture_dir, tmp_path):
+    folder, truth = capture_dir
+    work = tmp_path / "cap"
+    shutil.copytree(folder, work, ignore=shutil.ignore_patterns(".ffls-cache"))
+    sc = Scene()
+    u, v, r = sc.circles()[3]
+    up = [float(x) for x in sc.stage.axes_camera[2]]
+    # One sphere fixes no floor plane: [stage] up says where the floor is (for the bounce).
+    text = (work / "ffls.toml").read_text().replace(
+        "[spheres]\n", f"[spheres]\ncircles = [[{u:.0f}, {v:.0f}, {r:.0f}]]\n")
+    (work / "ffls.toml").write_text(text + f"[stage]\nup = {up}\n")
+    cap = load_capture(work)
+    data = estimate_capture_lights(cap, jobs=1, use_cache=False)
+    assert len(data.spheres) == 1 and all(e.ok for e in data.entries)
+    err = [angle_between_deg(e.direction_camera, t["direction_camera"])
+           for e, t in zip(data.entries, truth["lights"], strict=True)]
+    assert max(err) < 0.2
+    assert data.entries[0].position_camera is None  # one sphere cannot range a light
+
+
 def test_srgb_8bit_photos(tmp_path):
     lights = [dict(light, exposure=1.2) for light in spread_lights(12, seed=1)]
     truth = write_capture(tmp_path, Scene(floor_albedo=FLOOR), lights, encoding="png8", ss=4)
@@ -280,3 +317,22 @@ def test_mitsuba_virtual_stage_with_interreflections(tmp_path):
                                                             strict=True)]
     assert np.allclose(ratio, 1.0, atol=0.03)
 
+
+
+def test_lights_figure_reports_the_coverage(estimated, tmp_path):
+    from ffls.coverage import largest_empty_cap, uncovered_fraction
+    from ffls.figures_lights import draw_lights_disc, rejected_positions
+    from ffls.lightsfile import LightEntry
+
+    _, _, data, _ = estimated
+    data = type(data)(data.stage, list(data.entries), data.spheres)
+    shown = direction_from_angles(50, 300)
+    data.entries.append(LightEntry("images/x.exr", status="rejected", reason="test",
+                                   per_sphere=[{"direction": list(shown)}]))
+    info = draw_lights_disc(data, tmp_path / "lights.png")
+    assert (tmp_path / "lights.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    _, dirs, _ = data.accepted()
+    assert info["accepted"] == 16 and info["rejected"] == 1
+    assert info["largest_empty_cap_deg"] == pytest.approx(largest_empty_cap(dirs)[1])
+    assert info["uncovered_fraction"] == pytest.approx(uncovered_fraction(dirs, 15.0))
+    assert np.allclose(rejected_positions(data), [shown])

@@ -135,3 +135,24 @@ def test_intersection_and_footprints():
     assert footprint_from_name("box3").weights.shape == (9,)
     with pytest.raises(ValueError, match="unknown pixel footprint"):
         footprint_from_name("round")
+
+
+def test_the_matte_leaves_out_what_stands_in_front_of_a_sphere():
+    # A small dark ball between the camera and sphere 0, covering part of its disc.
+    sc0 = Scene()
+    e = np.radians(sc0.elevation_deg)
+    to_camera = np.array([np.cos(e), 0.0, np.sin(e)])
+    blocker = sc0.centers_stage[0] + 0.06 * to_camera + np.array([0.0, 0.012, 0.0])
+    sc = Scene(occluders=[(tuple(blocker), 0.01, 0.04)])
+    res = detect_spheres(_percentile(sc, n=12), sc.radius, sc.K)
+    assert len(res.spheres) == 4
+    k = _match([s.center for s in res.spheres], sc.centers_camera).index(0)
+    holes = res.spheres[k].excluded
+    # The blocker's image (radius ≈ 6 px) is masked, the other spheres are whole.
+    assert 60 < len(holes) < 250
+    assert all(len(s.excluded) == 0 for i, s in enumerate(res.spheres) if i != k)
+    u, v = rays_to_pixels(sc.stage.points_to_camera(blocker[None]), sc.K)[0]
+    assert np.median(np.hypot(np.array(holes)[:, 1] - u, np.array(holes)[:, 0] - v)) < 6
+    # … and its pixels are not among the sphere's shading pixels.
+    sp = res.pixels()[k]
+    assert not set(zip(sp.rows.tolist(), sp.cols.tolist(), strict=True)) & set(holes)

@@ -113,13 +113,14 @@ def run_demo(out_dir: str | os.PathLike[str], config: DemoConfig = DemoConfig(),
     from ffls.synth.scene import SPHERE_ALBEDO
 
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     timings: list[tuple[str, float]] = []
     maps = [f"procedural:{n}" for n in FIGURE11_MAPS] + [str(e) for e in config.envmaps]
 
-    # Extra maps are read first: a bad file should fail before minutes of rendering.
+    # Extra maps are read first: a bad file should fail before minutes of rendering (and before
+    # anything is written).
     t = time.perf_counter()
     envs = [load_envmap(m) for m in maps]
+    out.mkdir(parents=True, exist_ok=True)
     folder = out / "envmaps"
     for name in FIGURE11_MAPS:  # the maps as files, for `ffls relight --envmap` by hand
         path = folder / f"{name}.exr"

@@ -1,35 +1,44 @@
 """The light of every photo from the shading of the diffuse spheres (paper section 5, figure 5).
 
-Per sphere (the paper's steps), equation (2) — Iₚ = ρ I_L (Nₚ · L) — is solved by linear least
-squares on the lit pixels for g = ρ I_L L, then refined by a model of what each pixel really
-records:
+**Per sphere** (the paper's steps), equation (2) — Iₚ = ρ I_L (Nₚ · L) — is solved by linear
+least squares on the lit pixels for g = ρ I_L L, then refined by a model of what each pixel
+really records:
 
-    Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Σⱼ wⱼ (1 − Nⱼ · up)/2
+    Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Fₚ
 
 with the sum over the sub-pixel rays j of the pixel footprint (`ffls.spheres.Footprint`), an
-optional constant a (ambient light, black level) and an optional floor bounce: a floor of
-albedo κ lit by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, with
-the view factor (1 − N·up)/2 of the plane below (Sillion & Puech, *Radiosity and Global
-Illumination*, the sphere-to-plane form factor).  Its strength follows the light (g · up), so it
-cannot trade places with a tilt of L, which on the lit side alone it would mimic exactly.
+optional constant a (ambient light, black level) and the floor bounce: a floor of albedo κ lit
+by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, Fₚ being the form
+factor of the lit floor seen from the pixel — (1 − N·up)/2 for the whole plane below (the
+sphere-to-plane form factor; Sillion & Puech, *Radiosity and Global Illumination*, 1994) minus
+the ellipse of the sphere's own shadow (`bounce_factor`).  The bounce's strength follows the
+light (g · up) and κ is calibrated once per capture: free per photo it would trade places with a
+tilt of L, which on the lit side it mimics exactly.
 
-All spheres of a photo then share **one** light: its direction d from the scene centre O and its
+**All spheres of a photo** then share one light: its direction d from the scene centre O and its
 inverse distance w ≥ 0 (w = 0: a light at infinity), fitted jointly to every sphere's pixels,
 
-    Iₖₚ = sₖ Σⱼ wⱼ max(0, Nⱼ · v)/|v|³ + aₖ (+ bounce),   v = d + w (O − Pⱼ),
+    Iₖₚ = sₖ [Σⱼ wⱼ max(0, Nⱼ·v) c(v)/|v|³ + κₖ bₖ Fₚ] + aₖ,   v = d + w (O − Pⱼ),
 
 which is the near-light model I = σ max(0, N·(X − P))/|X − P|³ with X = O + d/w, rescaled so
-that it stays finite and smooth down to w = 0.  The fit starts from the paper's figure 5: the
-least-squares intersection of the per-sphere rays (Cₖ, dₖ), or their weighted mean direction
-when the rays are near-parallel.  sₖ = ρ E/π is the irradiance E the light gives at O (normal
-incidence) seen through sphere k, so E = π mean(sₖ)/ρ corrects the hand-held light's changing
-distance (the paper ignored it).
+that it stays finite and smooth down to w = 0; c(v) = d·v/|v| is the cosine falloff of a
+Lambertian emitter aimed at the scene centre (the paper's 10 cm light; 1 for a bare bulb,
+``emitter="isotropic"``).  The fit starts from the paper's figure 5: the least-squares
+intersection of the per-sphere rays (Cₖ, dₖ), or their weighted mean direction when the rays
+are near-parallel.  sₖ = ρE/π is the irradiance E the light gives at O (normal incidence) seen
+through sphere k, so E = π mean(sₖ)/ρ corrects the hand-held light's changing distance (the
+paper ignored it).
+
+**Calibration** (`calibrate_spheres`, once per capture): the silhouettes leave each centre a few
+hundredths of a pixel off — at 20 px radius already 0.1–0.2° of light direction — so the centres
+and κ are refined from the shading of a spread of photos, each sphere on its own with each
+photo's light free (`refine_center`).
 
 Spheres whose fit is poor (a shadow of the object, an occlusion, saturation) or whose ray
 disagrees with the others are dropped; a photo with too few good spheres is rejected with the
 reason, as is a photo that cannot be read.  Everything here is a pure function of arrays except
-`estimate_photo_light` and `estimate_capture_lights`, which read photos through
-`ffls.radiometry.load_radiance` and keep a per-photo cache.
+`prepare_spheres`, `estimate_photo_light` and `estimate_capture_lights`, which read photos
+through `ffls.radiometry.load_radiance` and keep caches.
 """
 
 from __future__ import annotations
@@ -38,7 +47,7 @@ import hashlib
 import json
 import os
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -430,7 +439,8 @@ def fit_joint(
 ) -> JointFit:
     """One light for all spheres: the near-light model of the module docstring.
 
-    Iₖₚ = sₖ [Σⱼ wⱼ max(0, Nⱼ·v)/|v|³ + κₖ bₖ Fₚ] + aₖ with v = d + w (O − Pⱼ), where
+    Iₖₚ = sₖ [Σⱼ wⱼ max(0, Nⱼ·v) c(v)/|v|³ + κₖ bₖ Fₚ] + aₖ with v = d + w (O − Pⱼ), where
+    c(v) = d·v/|v| for a Lambertian emitter aimed at O (``params.emitter``, else 1) and
     bₖ = max(0, vₖ·up)/|vₖ|³ (vₖ at the sphere centre) scales the floor bounce Fₚ.
 
     Parameters
@@ -625,7 +635,7 @@ def estimate_light(
     up = stage.axes_camera[2]
     values = [lum[sp.rows, sp.cols].astype(np.float64) for sp in pixels]
     sats = [sat[sp.rows, sp.cols] for sp in pixels]
-    kappa = np.array([s.bounce for s in spheres.spheres])
+    kappa = np.array([s.bounce if spheres.up_known else 0.0 for s in spheres.spheres])
     fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius)
             for k, (v, s, sp, sph) in enumerate(zip(values, sats, pixels, spheres.spheres,
                                                     strict=True))]
@@ -896,6 +906,9 @@ def calibrate_spheres(
     from ffls.spheres import Sphere
 
     current = spheres
+    if not spheres.up_known:
+        # Without the floor's normal there is no floor bounce to calibrate.
+        params = replace(params, bounce=False)
     fp = footprint_from_name(params.footprint)
     K = len(spheres.spheres)
     shifts = [0.0] * K
@@ -951,11 +964,12 @@ def calibrate_spheres(
             rms[k] = rel
             used[k] = len(rows)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
-                                      sph.edge_points, sil, kappa))
+                                      sph.edge_points, sil, kappa, sph.excluded))
         centers = np.array([s.center for s in new_spheres])
         stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
         current = SpheresResult(new_spheres, stage, current.shape, current.K,
-                                current.distortion, current.hinted, {}, current.percentile)
+                                current.distortion, current.hinted, {}, current.percentile,
+                                current.up_known)
     current.calibration = {
         "photos": len(photos), "rounds": params.calibration_rounds,
         "photos_per_sphere": used, "center_shift_px": shifts, "relative_rms": rms,
@@ -1239,9 +1253,11 @@ def estimate_capture_lights(
                 done(i, entry)
     entries = [entry_from_dict(results[i], spheres.stage, where=f"photo {i}")
                for i in range(total)]
-    records = [SphereRecord(s.center, s.radius, s.edge_residual_px,
-                            {"circle_px": [float(x) for x in s.circle_px],
-                             "edge_points": s.edge_points})
-               for s in spheres.spheres]
+    records = [SphereRecord(s.center, s.radius, s.edge_residual_px, {
+        "circle_px": [float(x) for x in s.circle_px], "edge_points": s.edge_points,
+        "silhouette_center": None if s.silhouette_center is None
+        else [float(x) for x in s.silhouette_center],
+        "bounce": float(s.bounce), "masked_pixels": len(s.excluded)})
+        for s in spheres.spheres]
     return LightsData(stage=spheres.stage, entries=entries, spheres=records,
-                      extra={"parameters": asdict(params)})
+                      extra={"parameters": asdict(params), "calibration": spheres.calibration})

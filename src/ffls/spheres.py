@@ -50,7 +50,7 @@ ProgressCallback = Callable[[int, int], None]
 # Rec. 709 luminance weights: the spheres are white, so one channel-weighted value per pixel
 # carries the shading with less noise than any single channel.
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
-SPHERES_VERSION = 2
+SPHERES_VERSION = 3
 
 
 def luminance(radiance: NDArray) -> NDArray[np.float32]:
@@ -377,13 +377,16 @@ def radial_edges(
     min_contrast: float = 0.3,
     max_rim_falloff: float = 0.1,
 ) -> tuple[FloatArray, FloatArray]:
-    """Sub-pixel silhouette points along radial profiles.
+    """Sub-pixel silhouette points along radial profiles (a one-dimensional edge detector).
 
-    Each profile runs through the outline from the inside to the outside; the edge is where it
-    crosses the level halfway between the local inside level (median of the samples 2–3.5 px in)
-    and the local outside level (2–3.5 px out).  For a blurred or anti-aliased step this
-    half-level point is the edge itself, whatever the brightness on either side — so the dim
-    side of a sphere gives edges as unbiased as the bright side, only noisier.
+    Each profile runs through the outline from the inside to the outside (bilinear samples
+    every `step` px); the edge is where it crosses the level halfway between the local inside
+    level and the local outside level — straight lines fitted to the samples 2–3.5 px inside
+    and outside, extrapolated to the crossing.  For a blurred or anti-aliased step this
+    half-level point is the edge itself, whatever the brightness on either side, so the dim
+    side of a sphere gives edges as unbiased as the bright side, only noisier.  (Canny's
+    detector, which the paper uses, marks whole pixels at the gradient maximum; the half-level
+    crossing needs no threshold and is sub-pixel by construction.)
 
     Parameters
     ----------
@@ -615,6 +618,7 @@ def sphere_pixels(
     footprint: Footprint | None = None,
     min_cos_view: float = 0.2,
     max_pixels: int = 6000,
+    excluded: Sequence[tuple[int, int]] = (),
 ) -> SpherePixels:
     """Intersect every sub-ray of the pixels inside a sphere's outline with the sphere.
 
@@ -638,6 +642,11 @@ def sphere_pixels(
     jj, ii = np.mgrid[j0:j1, i0:i1]
     jj, ii = jj.ravel(), ii.ravel()
     near = np.hypot(ii - u0, jj - v0) < r0 - 0.5
+    if len(excluded):
+        bad = np.zeros((h, w), dtype=bool)
+        ex = np.asarray(excluded, dtype=np.intp).reshape(-1, 2)
+        bad[ex[:, 0], ex[:, 1]] = True
+        near &= ~bad[jj, ii]
     jj, ii = jj[near], ii[near]
     stride = 1
     while len(jj) / (stride * stride) > max_pixels:
@@ -683,6 +692,8 @@ class Sphere:
     silhouette_center : (3,) float or None — the centre by eq. (1) alone, when `center` was
         refined afterwards from the shading (`ffls.lights.calibrate_spheres`).
     bounce : float — the floor-bounce coefficient κ calibrated for this sphere (0: none).
+    excluded : list of (row, col) — pixels inside the outline that do not show the sphere
+        (something in front of it; see `occluded_pixels`), left out of every fit.
     """
 
     center: FloatArray
@@ -692,6 +703,7 @@ class Sphere:
     edge_points: int
     silhouette_center: FloatArray | None = None
     bounce: float = 0.0
+    excluded: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
         return {
@@ -701,6 +713,7 @@ class Sphere:
             "silhouette_center": None if self.silhouette_center is None
             else [float(x) for x in self.silhouette_center],
             "bounce": float(self.bounce),
+            "excluded": [[int(r), int(c)] for r, c in self.excluded],
         }
 
     @classmethod
@@ -709,7 +722,8 @@ class Sphere:
         return cls(np.asarray(d["center"], float), float(d["radius"]),
                    tuple(float(x) for x in d["circle_px"]), float(d["edge_residual_px"]),
                    int(d["edge_points"]), None if sc is None else np.asarray(sc, float),
-                   float(d.get("bounce", 0.0)))
+                   float(d.get("bounce", 0.0)),
+                   [(int(r), int(c)) for r, c in d.get("excluded", [])])
 
 
 @dataclass
@@ -724,6 +738,9 @@ class SpheresResult:
     K : (3, 3) float; distortion : (5,) float — the camera they were measured with.
     hinted : bool — the circles came from ``[spheres] circles``.
     calibration : dict — how the centres were refined from the shading (empty: eq. (1) only).
+    up_known : bool — the stage's up axis (the floor's normal) is measured: three or more
+        spheres not in a line, or ``[stage] up``; otherwise it is only the camera's image-up
+        and no floor bounce can be modelled.
     percentile : (H, W) float32 or None — the percentile image (not saved in caches).
     """
 
@@ -735,6 +752,7 @@ class SpheresResult:
     hinted: bool = False
     calibration: dict = field(default_factory=dict)
     percentile: NDArray[np.float32] | None = field(default=None, repr=False)
+    up_known: bool = True
 
     def to_dict(self) -> dict:
         return {
@@ -742,7 +760,7 @@ class SpheresResult:
             "spheres": [s.to_dict() for s in self.spheres],
             "stage": self.stage.to_dict(), "shape": list(self.shape),
             "K": np.asarray(self.K).tolist(), "distortion": np.asarray(self.distortion).tolist(),
-            "hinted": self.hinted, "calibration": self.calibration,
+            "hinted": self.hinted, "calibration": self.calibration, "up_known": self.up_known,
         }
 
     @classmethod
@@ -750,7 +768,7 @@ class SpheresResult:
         return cls([Sphere.from_dict(s) for s in d["spheres"]], StageFrame.from_dict(d["stage"]),
                    tuple(d["shape"]), np.asarray(d["K"], float),
                    np.asarray(d["distortion"], float), bool(d.get("hinted", False)),
-                   dict(d.get("calibration") or {}))
+                   dict(d.get("calibration") or {}), None, bool(d.get("up_known", True)))
 
     def key(self) -> str:
         """A digest of the geometry (for per-photo cache keys)."""
@@ -760,7 +778,50 @@ class SpheresResult:
                ) -> list[SpherePixels]:
         """The shading pixels of every sphere (see `sphere_pixels`)."""
         return [sphere_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
-                              footprint, min_cos_view) for s in self.spheres]
+                              footprint, min_cos_view, excluded=s.excluded)
+                for s in self.spheres]
+
+
+def occluded_pixels(
+    image: NDArray, center: ArrayLike, radius: float, K: ArrayLike,
+    distortion: ArrayLike | None = None, low: float = 0.25, high: float = 1.6,
+) -> list[tuple[int, int]]:
+    """Pixels inside a sphere's outline that do not show the sphere: the matte's holes.
+
+    In the per-pixel maximum over the photos every visible point of a white sphere is lit by
+    some photo, so the sphere is nearly uniformly bright there; a pixel far darker (below `low`
+    × the sphere's median) or brighter (above `high` ×) than that is something in front of it
+    — the object, a stand, a cable.  The holes are grown by one pixel (their edges are
+    mixed pixels).
+
+    Returns
+    -------
+    list of (row, col).
+    """
+    from scipy.ndimage import binary_dilation
+
+    img = np.asarray(image, dtype=np.float64)
+    h, w = img.shape
+    u0, v0, r0 = outline_circle(center, radius, K, distortion)
+    j0, j1 = max(0, int(v0 - r0) - 2), min(h, int(v0 + r0) + 3)
+    i0, i1 = max(0, int(u0 - r0) - 2), min(w, int(u0 + r0) + 3)
+    jj, ii = np.mgrid[j0:j1, i0:i1]
+    rays = pixels_to_rays(np.stack([ii.ravel(), jj.ravel()], -1), K, distortion)
+    t, hit = intersect_sphere(rays, center, radius)
+    c = np.asarray(center, dtype=np.float64)
+    normals = (rays * np.where(hit, t, 0.0)[:, None] - c) / radius
+    # Well inside the outline only: rim pixels are partly background.
+    inside = (hit & (-np.einsum("ij,ij->i", normals, rays) >= 0.3)).reshape(jj.shape)
+    if inside.sum() < 10:
+        return []
+    sub = img[j0:j1, i0:i1]
+    med = float(np.median(sub[inside]))
+    bad = inside & ((sub < low * med) | (sub > high * med))
+    if not bad.any():
+        return []
+    bad = binary_dilation(bad, iterations=1) & inside
+    rows, cols = np.nonzero(bad)
+    return [(int(r + j0), int(c + i0)) for r, c in zip(rows, cols, strict=True)]
 
 
 def fit_sphere(
@@ -795,7 +856,8 @@ def fit_sphere(
     inliers = np.abs(res) < max(1.0, 3.0 * 1.4826 * np.median(np.abs(res)))
     rms = float(np.sqrt(np.mean(res[inliers] ** 2)))
     return Sphere(center, float(radius), outline_circle(center, radius, K, distortion), rms,
-                  int(inliers.sum()))
+                  int(inliers.sum()),
+                  excluded=occluded_pixels(image, center, radius, K, distortion))
 
 
 def detect_spheres(
@@ -851,7 +913,17 @@ def detect_spheres(
     centers = np.array([s.center for s in spheres])
     stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
     return SpheresResult(spheres, stage, img.shape, K, dist, hinted=bool(hints),
-                         percentile=np.asarray(percentile, dtype=np.float32))
+                         percentile=np.asarray(percentile, dtype=np.float32),
+                         up_known=stage_up is not None or plane_defined(centers))
+
+
+def plane_defined(centers: ArrayLike) -> bool:
+    """Whether sphere centres fix a plane (three or more, not in a line)."""
+    c = np.atleast_2d(np.asarray(centers, dtype=np.float64))
+    if len(c) < 3:
+        return False
+    s = np.linalg.svd(c - c.mean(axis=0), compute_uv=False)
+    return bool(s[1] > 1e-3 * s[0])
 
 
 def percentile_image(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 
 from ffls.cli import common
@@ -15,7 +16,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = common.add_subcommand(
         sub, "lights", help="estimate each photo's light direction from the white spheres",
         example=EXAMPLE,
-        description=(
+        description=textwrap.fill(
             "Find the spheres (a high percentile over the photos, Hough circles, or the "
             "[spheres] circles hints), fit their centres from the silhouettes (the paper's "
             "eq. 1) and refine them from the shading, then fit each photo's light to all "
@@ -24,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
             "lights.png (the hemisphere of lights and its coverage) and spheres.png (the "
             "spheres outlined and numbered). Photos whose spheres are shadowed, occluded, "
             "saturated or unreadable are kept as rejected with the reason. Per-photo results "
-            "are cached: an interrupted run resumes."),
+            "are cached: an interrupted run resumes.", width=90),
     )
     p.add_argument("capture", metavar="CAPTURE", help="capture folder (holding ffls.toml)")
     p.add_argument("-o", "--output", metavar="FILE",
@@ -47,6 +48,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "paper) or gauss<σ>x<n> (default: box4)")
     p.add_argument("--distant", action="store_true",
                    help="treat every light as distant (no position fit)")
+    p.add_argument("--emitter", choices=("lambertian", "isotropic"), default="lambertian",
+                   help="a near light's emission: a panel or diffuser aimed at the scene "
+                        "(lambertian, the paper's light) or a bare bulb (isotropic) "
+                        "(default: lambertian)")
     p.add_argument("--no-bounce", action="store_true", help="no floor-bounce term")
     p.add_argument("--no-ambient", action="store_true", help="no constant (ambient) term")
     p.add_argument("--no-calibrate", action="store_true",
@@ -72,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
     overrides = {
         "footprint": args.footprint, "near": not args.distant, "bounce": not args.no_bounce,
         "ambient": not args.no_ambient, "calibrate": not args.no_calibrate,
+        "emitter": args.emitter,
     }
     if args.min_spheres is not None:
         overrides["min_spheres"] = args.min_spheres

@@ -81,6 +81,22 @@ def main(argv: Sequence[str] | None = None) -> int:
                 print(f"ffls {args.command}: warning: {text}", file=sys.stderr)
 
         warnings.showwarning = one_line
+    # Ctrl-C reaches the whole process group.  A forked worker (per-photo process pools) leaves
+    # at once and silently — an idle one would print a KeyboardInterrupt traceback — and the
+    # command itself stops with one line; finished per-photo results are already cached.
+    import signal
+
+    main_pid = os.getpid()
+
+    def on_sigint(signum, frame) -> None:
+        if os.getpid() != main_pid:
+            os._exit(130)
+        raise KeyboardInterrupt
+
+    try:
+        previous_sigint = signal.signal(signal.SIGINT, on_sigint)
+    except ValueError:  # not the main thread: leave signals alone
+        previous_sigint = None
     try:
         return int(args.func(args) or 0)
     except FflsError as exc:
@@ -112,6 +128,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     finally:
         warnings.showwarning = shown
+        if previous_sigint is not None:
+            signal.signal(signal.SIGINT, previous_sigint)
         for problem, n in repeats.items():
             if n > 0:
                 short = problem if len(problem) <= 60 else problem[:57] + "..."

@@ -60,8 +60,6 @@ def run(args: argparse.Namespace) -> int:
     if args.subset < 0:
         raise UsageError(f"--subset must be 0 or more, got {args.subset}")
     inputs = gather_inputs(args.capture, Path(args.lights) if args.lights else None)
-    if args.lights and inputs.lights is None:
-        raise UsageError("lights file not found", args.lights)
     if inputs.lights is not None and not args.no_relight:
         names, _dirs, _ = inputs.lights.accepted()
         if not names:

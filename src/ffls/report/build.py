@@ -500,10 +500,13 @@ def gather_inputs(capture: str | os.PathLike[str] | Capture, lights_path: Path |
     ------
     FflsError — a missing or invalid manifest, or a malformed lights / truth file.
     """
+    from ffls.errors import LightsFileError
     from ffls.lightsfile import read_lights
 
     cap = capture if isinstance(capture, Capture) else load_capture(capture)
     inp = ReportInputs(cap)
+    if lights_path is not None and not Path(lights_path).is_file():
+        raise LightsFileError("file not found", lights_path)
     lp = lights_path or cap.lights_path
     if Path(lp).is_file():
         inp.lights = read_lights(lp)
