@@ -270,13 +270,14 @@ def manifest_text(config: SynthConfig) -> str:
                    "cy": float(K[1, 2]), "distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
                    "response": config.response, "width": int(config.width),
                    "height": int(config.height)},
-        "spheres": {"radius": float(scene.SPHERE_RADIUS)},
+        "spheres": {"radius": float(scene.SPHERE_RADIUS), "albedo": float(scene.SPHERE_ALBEDO)},
         "images": {"glob": f"images/*.{config.suffix}"},
     }
     comments = {
         "camera.fx": "pixels; the virtual pinhole camera's exact intrinsics (truth.json)",
         "camera.response": "linear EXR / 16-bit PNG, or 8-bit sRGB (an LDR camera)",
-        "spheres.radius": "metres; four matte white spheres (albedo 0.8)",
+        "spheres.radius": "metres; four matte white spheres",
+        "spheres.albedo": "their diffuse reflectance: lights.json irradiance is absolute",
     }
     return format_manifest(data, comments)
 
