@@ -19,12 +19,13 @@ eq. (1) silhouettes, shading calibration; `ffls.lights.estimate_capture_lights`)
 spheres' albedo given, as a user would (it scales the irradiance, not the directions).  The
 error is the angle between the estimated stage direction and the true one (truth.json), so it
 includes the error of the estimated stage frame.  A baseline column runs the paper's own recipe
-on the same photos: one ray per pixel, silhouette centres, plain Lambert (eq. 2) per sphere,
-directions averaged (figure 5 for a distant light).
+on the same photos (``LightsParams(paper=True)``): one ray per pixel, silhouette centres, plain
+Lambert (eq. 2) by linear least squares per sphere, then figure 5 — the least-squares
+intersection of the four rays, or their mean when they are near-parallel.
 
 Run: ``.venv/bin/python benchmarks/table1.py`` (renders are cached in ``--out``; ~15 min of
 rendering the first time on 2 cores, then ~1 min per condition; docs/benchmarks.md gives the
-command of its tables).
+command of its tables); ``--ablation`` switches each part of the model off in turn.
 """
 
 from __future__ import annotations
@@ -100,7 +101,24 @@ def as_srgb8(exr_capture: Path) -> Path:
     return folder
 
 
-def estimate(folder: Path, jobs: int, baseline: bool) -> dict:
+# Only for the ablation: a bare bulb (isotropic point light) at 2 m.
+EXTRA_CONDITIONS = {"point 2 m, direct, EXR": ("point", True, "exr", (None, None))}
+ABLATIONS = [  # (label, LightsParams overrides, conditions)
+    ("all on", {}, ["point 2 m, direct, EXR"]),
+    ("silhouette centres only (calibrate=False)", {"calibrate": False},
+     ["directional, direct, EXR", "directional, interreflections, EXR"]),
+    ("centres moved across the line of sight only (calibrate_depth=False)",
+     {"calibrate_depth": False}, ["directional, direct, EXR"]),
+    ("no floor-bounce term (bounce=False)", {"bounce": False},
+     ["directional, interreflections, EXR"]),
+    ("uniformly lit floor (bounce_shadow=False)", {"bounce_shadow": False},
+     ["directional, interreflections, EXR"]),
+    ("isotropic emitter (emitter='isotropic')", {"emitter": "isotropic"},
+     ["area 2 m, direct, EXR", "point 2 m, direct, EXR"]),
+]
+
+
+def estimate(folder: Path, jobs: int, baseline: bool, extra: dict | None = None) -> dict:
     from ffls.capture import load_capture
     from ffls.conventions import angle_between_deg, rays_to_pixels
     from ffls.lights import estimate_capture_lights, params_for_capture, prepare_spheres
@@ -109,14 +127,22 @@ def estimate(folder: Path, jobs: int, baseline: bool) -> dict:
     truth = json.loads((folder / "truth.json").read_text())
     overrides = {"sphere_albedo": truth["sphere_albedo"]}
     if baseline:
-        overrides.update(footprint="center", calibrate=False, bounce=False, ambient=False,
-                         near=False)
+        overrides.update(paper=True, footprint="center", calibrate=False, bounce=False,
+                         ambient=False)
+    overrides.update(extra or {})
     params = params_for_capture(cap, **overrides)
     t0 = time.perf_counter()
     spheres = prepare_spheres(cap, params, use_cache=False)
     t1 = time.perf_counter()
     data = estimate_capture_lights(cap, spheres, params, jobs=jobs, use_cache=False)
     t2 = time.perf_counter()
+    from ffls.radiometry import load_radiance
+
+    decode = []
+    for p in cap.images[:: max(1, len(cap.images) // 10)]:
+        t = time.perf_counter()
+        load_radiance(p, cap.camera.response)
+        decode.append(time.perf_counter() - t)
     by_name = {t["image"]: (n, t) for n, t in enumerate(truth["lights"])}
     table = np.full((len(PHIS), len(THETAS)), np.nan)
     ratios, rejected = [], []
@@ -145,6 +171,7 @@ def estimate(folder: Path, jobs: int, baseline: bool) -> dict:
         "radius_px": [s.circle_px[2] for s in spheres.spheres], "centre_px": centre_px,
         "tilt": tilt, "spheres": len(spheres.spheres),
         "t_spheres": t1 - t0, "t_photo": (t2 - t1) / max(len(data.entries), 1) * jobs,
+        "t_decode": float(np.median(decode)),
     }
 
 
@@ -171,7 +198,11 @@ def main(argv: list[str] | None = None) -> int:
                     help="run only the conditions whose name contains each TEXT")
     ap.add_argument("--no-baseline", action="store_true",
                     help="skip the paper's recipe on the same photos")
+    ap.add_argument("--ablation", action="store_true",
+                    help="instead: each part of the model switched off in turn")
     args = ap.parse_args(argv)
+    if args.ablation:
+        return ablation(args)
     names = [n for n in CONDITIONS if not args.only or all(s in n for s in args.only)]
     print(f"Virtual stage: {args.width}×{args.height} px, {args.spp} spp, 80 directions "
           "(table 1 grid), 4 spheres of 6 cm at 1.4–1.9 m", file=sys.stderr)
@@ -205,15 +236,28 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:<44}{mx:7.3f}{md:8.3f}{target:>12}{'PASS' if ok else 'FAIL':>6}"
               f"{PAPER_MAX[light]:7.1f}{base_txt:>14}{r['tilt']:7.3f}"
               f"{max(r['centre_px']):11.3f}  {ratio.min():.3f}–{ratio.max():.3f}")
-    t_sph = [results[n]["t_spheres"] for n in names]
-    t_ph = [results[n]["t_photo"] for n in names]
-    print(f"\nTime (this run, {args.jobs} jobs): spheres + calibration median "
-          f"{np.median(t_sph):.1f} s per capture; per photo median {np.median(t_ph):.2f} s "
-          "of one core "
-          f"(ratio photo/spheres {np.median(t_ph) / np.median(t_sph):.3f})")
+    t_sph = np.array([results[n]["t_spheres"] for n in names])
+    t_ph = np.array([results[n]["t_photo"] for n in names])
+    t_dec = np.array([results[n]["t_decode"] for n in names])
+    print(f"\nTime, medians over the conditions of this run ({args.jobs} jobs): one photo's "
+          f"light costs {np.median(t_ph / t_dec):.0f}× decoding that photo (core-seconds); "
+          f"finding and calibrating the spheres once costs "
+          f"{np.median(t_sph / t_ph):.0f}× one photo's light")
     for name in names:
         for line in results[name]["rejected"]:
             print(f"  rejected in {name}: {line}")
+    return 0
+
+
+def ablation(args) -> int:
+    print("What each part of the model buys (max / median degrees, same photos)")
+    for label, overrides, conditions in ABLATIONS:
+        for name in conditions:
+            light, direct, encoding, _ = {**CONDITIONS, **EXTRA_CONDITIONS}[name]
+            folder = render(args.out, light, direct, args)
+            r = estimate(folder, args.jobs, baseline=False, extra=overrides)
+            print(f"{label:<70} {name:<38} {np.nanmax(r['table']):.3f} / "
+                  f"{np.nanmedian(r['table']):.3f}", flush=True)
     return 0
 
 

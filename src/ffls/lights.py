@@ -94,6 +94,8 @@ class LightsParams:
     ambient : bool — fit a constant term per sphere (ambient light, black level).
     bounce : bool — model the floor bounce, with κ calibrated once per capture.
     max_bounce : float — upper bound of κ (a floor albedo).
+    bounce_shadow : bool — leave the sphere's own shadow on the floor out of the bounce (False:
+        a uniformly lit floor).
     near : bool — fit the light's distance (False: every light is at infinity).
     near_significance : float — the fitted inverse distance must exceed this many standard
         errors, else the light is taken as distant (position null).
@@ -113,6 +115,9 @@ class LightsParams:
     unlit_margin : float or None — None fits every pixel of a sphere; a number keeps only
         the pixels whose normal has N·L > −margin (the lit side and a band past the
         terminator).
+    paper : bool — the paper's recipe instead (a baseline): eq. (2) per sphere by linear least
+        squares on the lit pixels, then figure 5 (intersection of the rays, or their mean);
+        no joint fit.  Combine with ``footprint="center"``, ``calibrate=False``.
     calibrate : bool — refine the sphere centres and κ from the shading of several photos.
     calibration_photos : int — how many photos (evenly spread) the calibration uses.
     calibration_rounds : int — alternations of light estimation and centre refinement (one
@@ -129,6 +134,7 @@ class LightsParams:
     ambient: bool = True
     bounce: bool = True
     max_bounce: float = 0.5
+    bounce_shadow: bool = True
     near: bool = True
     near_significance: float = 4.0
     far_factor: float = 50.0
@@ -139,6 +145,7 @@ class LightsParams:
     max_relative_rms: float = 0.03
     sphere_albedo: float = 1.0
     unlit_margin: float | None = None
+    paper: bool = False
     calibrate: bool = True
     calibration_photos: int = 24
     calibration_rounds: int = 1
@@ -297,9 +304,12 @@ def fit_sphere_light(
     if not np.linalg.norm(g0) > 0:
         fit.reason = "no shading gradient on the sphere"
         return fit
+    if params.paper:
+        return _paper_fit(fit, y, good, nbar, g0, params)
     up = np.asarray(up_camera, dtype=np.float64)
     kappa = float(bounce) if params.bounce else 0.0
-    Fg = bounce_factor(sp, up, center, radius, g0 / np.linalg.norm(g0) if kappa else None)[good]
+    shadow_light = g0 / np.linalg.norm(g0) if kappa and params.bounce_shadow else None
+    Fg = bounce_factor(sp, up, center, radius, shadow_light)[good]
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -339,6 +349,25 @@ def fit_sphere_light(
     if lit_now < params.min_lit_pixels:
         fit.reason = f"only {lit_now} lit pixels (light nearly behind the sphere)"
         return fit
+    fit.ok = True
+    return fit
+
+
+def _paper_fit(fit: SphereFit, y: FloatArray, good: NDArray, nbar: FloatArray, g: FloatArray,
+               params: LightsParams, margin: float = 0.1) -> SphereFit:
+    """The paper's own recipe (§5, eq. 2): linear least squares Iₚ = Nₚ · g over the lit
+    pixels, dropping those with Nₚ · L ≤ margin and refitting (a benchmark baseline)."""
+    for _ in range(3):
+        use = good & (nbar @ normalize(g) > margin) & (y > 0)
+        if use.sum() < params.min_lit_pixels:
+            fit.reason = f"only {int(use.sum())} lit pixels"
+            return fit
+        g, *_ = np.linalg.lstsq(nbar[use], y[use], rcond=None)
+    s = float(np.linalg.norm(g))
+    r = nbar[use] @ g - y[use]
+    fit.direction, fit.scale, fit.lit_pixels = g / s, s, int(use.sum())
+    fit.rms = float(np.sqrt(np.mean(r**2)))
+    fit.relative_rms = fit.rms / s
     fit.ok = True
     return fit
 
@@ -474,7 +503,8 @@ def fit_joint(
             # light: taken at the start direction, and refitted once if the fit moved it.
             radius = float(np.linalg.norm(sp.points[0, 0] - centers[k]))
             at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
-            F_list.append(bounce_factor(sp, up, centers[k], radius, at_sphere)[good])
+            F_list.append(bounce_factor(sp, up, centers[k], radius,
+                                        at_sphere if params.bounce_shadow else None)[good])
         else:
             F_list.append(np.zeros(int(good.sum())))
         k_list.append(np.full(int(good.sum()), k))
@@ -697,6 +727,10 @@ def estimate_light(
         d0 = normalize(X - O)
         w0 = 1.0 / float(np.linalg.norm(X - O))
     s0 = np.array([fits[i].scale for i in idx])
+    if params.paper:
+        # Figure 5 as the paper does it: the intersection of the spheres' rays, or their mean.
+        return _entry(image, stage, d0, X, s0, params, fits, disagreement, centers, idx,
+                      total_sat, None)
 
     def sub(seq: Sequence) -> list:
         return [seq[i] for i in idx]
@@ -711,28 +745,41 @@ def estimate_light(
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
                           joint.direction, 0.0, joint.scales, params, kappa[idx],
                           fit_distance=False)
-    d_cam = joint.direction
     position = None
     if joint.inverse_distance > 0:
-        position = O + d_cam / joint.inverse_distance
+        position = O + joint.direction / joint.inverse_distance
+    return _entry(image, stage, joint.direction, position, joint.scales, params, fits,
+                  disagreement, centers, idx, total_sat, joint.relative_rms)
+
+
+def _entry(image: str, stage, d_cam: FloatArray, position: FloatArray | None,
+           scales: FloatArray, params: LightsParams, fits: Sequence[SphereFit],
+           disagreement: FloatArray, centers: FloatArray, idx: Sequence[int], total_sat: int,
+           rms: FloatArray | None) -> LightEntry:
+    """The accepted photo's entry: direction (stage and camera), position, irradiance."""
+    d_cam = normalize(d_cam)
     # Irradiance at the scene centre, normal incidence: sₖ = ρE/π for every sphere.
-    irradiance = float(np.pi * np.mean(joint.scales) / params.sphere_albedo)
+    irradiance = float(np.pi * np.mean(scales) / params.sphere_albedo)
     for i in idx:
         seen = d_cam if position is None else normalize(position - centers[i])
         disagreement[i] = float(angle_between_deg(fits[i].direction, seen))
     per_sphere = _per_sphere(fits, stage, disagreement)
-    for j, i in enumerate(idx):
-        per_sphere[i]["joint_relative_rms"] = float(joint.relative_rms[j])
-        per_sphere[i]["joint_scale"] = float(joint.scales[j])
+    if rms is not None:
+        for j, i in enumerate(idx):
+            per_sphere[i]["joint_relative_rms"] = float(rms[j])
+            per_sphere[i]["joint_scale"] = float(scales[j])
+    distance = None
+    if position is not None:
+        distance = float(np.linalg.norm(position - stage.origin_camera))
     return LightEntry(
         image=image, status=STATUS_OK, reason=None,
         direction=normalize(stage.directions_to_stage(d_cam)), direction_camera=d_cam,
         position_camera=position, irradiance=irradiance, per_sphere=per_sphere,
         extra={
             "model": "distant" if position is None else "near",
-            "distance": None if position is None else float(1.0 / joint.inverse_distance),
+            "distance": distance,
             "spheres_used": len(idx),
-            "rms_residual": float(np.sqrt(np.mean(np.square(joint.relative_rms)))),
+            "rms_residual": None if rms is None else float(np.sqrt(np.mean(np.square(rms)))),
             "saturated_pixels": total_sat,
         },
     )
@@ -817,7 +864,7 @@ def refine_center(
     # The sphere's own shadow on the floor, per photo, at the start geometry (it moves little).
     uniform0 = bounce_factor(sp, up)
     shadow = np.zeros((J, M))
-    if use_k:
+    if use_k and params.bounce_shadow:
         for j in range(J):
             shadow[j] = uniform0 - bounce_factor(sp, up, c0, radius, D0[j])
 
@@ -1009,6 +1056,7 @@ def estimate_photo_light(
     params: LightsParams | None = None,
     pixels: Sequence[SpherePixels] | None = None,
     name: str | None = None,
+    reference_exposure=None,
 ) -> LightEntry:
     """Read one photo (through `ffls.radiometry.load_radiance`) and estimate its light.
 
@@ -1022,6 +1070,9 @@ def estimate_photo_light(
     spheres : SpheresResult — from `detect_spheres_for_capture`.
     pixels : the spheres' pixels (computed when omitted).
     name : the entry's image name (default: `image_path` relative to the capture root).
+    reference_exposure : ffls.radiometry.Exposure, optional — the capture's reference
+        exposure (`ffls.radiometry.reference_exposure` of its sphere photos), so that photos
+        shot at other settings give irradiance in the same units.
     """
     from ffls.radiometry import load_radiance
 
@@ -1031,7 +1082,7 @@ def estimate_photo_light(
     if pixels is None:
         pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
     try:
-        linear = load_radiance(path, capture.camera.response)
+        linear = load_radiance(path, capture.camera.response, reference_exposure)
     except FflsError as exc:
         return _rejected(name, f"cannot read the photo ({getattr(exc, 'problem', exc)})")
     except (OSError, ValueError) as exc:
@@ -1065,7 +1116,7 @@ def prepare_spheres(
     count : int, optional — keep at most this many detected spheres.
     """
     from ffls.io import write_json_atomic
-    from ffls.radiometry import load_radiance
+    from ffls.radiometry import load_radiance, reference_exposure
 
     params = params or params_for_capture(capture)
 
@@ -1090,13 +1141,14 @@ def prepare_spheres(
             except (ValueError, KeyError, TypeError):
                 pass
     paths = list(capture.photos_for_spheres)
+    reference = reference_exposure(paths)
     n = len(paths)
     pick = sorted(set(np.linspace(0, n - 1, min(n, params.calibration_photos))
                       .round().astype(int).tolist()))
     photos = []
     for p in pick:
         try:
-            lin = load_radiance(paths[p], capture.camera.response)
+            lin = load_radiance(paths[p], capture.camera.response, reference)
         except FflsError:
             continue
         if lin.radiance.shape[:2] == tuple(spheres.shape):
@@ -1142,12 +1194,12 @@ def params_for_capture(capture, **overrides: Any) -> LightsParams:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(capture, spheres_dict: dict, params: LightsParams) -> None:
+def _worker_init(capture, spheres_dict: dict, params: LightsParams, reference) -> None:
     from threadpoolctl import threadpool_limits
 
     _WORKER["limits"] = threadpool_limits(1)
     spheres = SpheresResult.from_dict(spheres_dict)
-    _WORKER.update(capture=capture, spheres=spheres, params=params,
+    _WORKER.update(capture=capture, spheres=spheres, params=params, reference=reference,
                    pixels=spheres.pixels(footprint_from_name(params.footprint),
                                          params.min_cos_view))
 
@@ -1155,15 +1207,18 @@ def _worker_init(capture, spheres_dict: dict, params: LightsParams) -> None:
 def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
     i, sphere_photo, name = task
     entry = estimate_photo_light(sphere_photo, _WORKER["capture"], _WORKER["spheres"],
-                                 _WORKER["params"], _WORKER["pixels"], name=name)
+                                 _WORKER["params"], _WORKER["pixels"], name=name,
+                                 reference_exposure=_WORKER["reference"])
     return i, entry.to_dict()
 
 
 def photo_cache_key(capture, object_photo: Path, sphere_photo: Path, spheres: SpheresResult,
-                    params: LightsParams) -> str:
-    """Cache key of one photo's result: its name, size and mtime, the spheres and parameters."""
+                    params: LightsParams, reference=None) -> str:
+    """Cache key of one photo's result: its name, size and mtime, the spheres, the parameters
+    and the capture's reference exposure."""
     h = hashlib.sha256()
-    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|{capture.camera.response}|".encode())
+    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|{capture.camera.response}|"
+             f"{reference!r}|".encode())
     for p in (object_photo, sphere_photo):
         try:
             st = Path(p).stat()
@@ -1211,7 +1266,10 @@ def estimate_capture_lights(
     names = [capture.relative_name(p) for p in photos]
     cache_dir = capture.cache_dir / "lights" / "photos"
     results: dict[int, dict] = {}
-    keys = [photo_cache_key(capture, p, q, spheres, params)
+    from ffls.radiometry import reference_exposure
+
+    reference = reference_exposure(sphere_photos)
+    keys = [photo_cache_key(capture, p, q, spheres, params, reference)
             for p, q in zip(photos, sphere_photos, strict=True)]
     if use_cache:
         for i, key in enumerate(keys):
@@ -1240,13 +1298,15 @@ def estimate_capture_lights(
         with threadpool_limits(1):
             pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
             for i, photo, name in tasks:
-                entry = estimate_photo_light(photo, capture, spheres, params, pixels, name=name)
+                entry = estimate_photo_light(photo, capture, spheres, params, pixels, name=name,
+                                             reference_exposure=reference)
                 done(i, entry.to_dict())
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init,
-                                 initargs=(capture, spheres.to_dict(), params)) as pool:
+                                 initargs=(capture, spheres.to_dict(), params,
+                                           reference)) as pool:
             futures = [pool.submit(_worker_run, t) for t in tasks]
             for fut in as_completed(futures):
                 i, entry = fut.result()

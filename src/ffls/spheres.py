@@ -50,7 +50,7 @@ ProgressCallback = Callable[[int, int], None]
 # Rec. 709 luminance weights: the spheres are white, so one channel-weighted value per pixel
 # carries the shading with less noise than any single channel.
 LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
-SPHERES_VERSION = 3
+SPHERES_VERSION = 4
 
 
 def luminance(radiance: NDArray) -> NDArray[np.float32]:
@@ -287,8 +287,15 @@ def find_circles(
 
     h, w = image.shape
     max_radius = max_radius or 0.5 * min(h, w)
-    img8 = _to_uint8(image)
+    # Hough on at most ~1600 px across (a 24-megapixel photo takes seconds per attempt); the
+    # candidates are refined on the full image below.
+    factor = max(1, int(np.ceil(max(h, w) / 1600)))
+    small = image if factor == 1 else cv2.resize(
+        np.asarray(image, np.float32), (w // factor, h // factor), interpolation=cv2.INTER_AREA)
+    img8 = _to_uint8(small)
     blurred = cv2.GaussianBlur(img8, (0, 0), 1.0)
+    min_radius = max(min_radius / factor, 3.0)
+    max_radius = max_radius / factor
     cands: list[tuple[float, float, float]] = []
     attempts = [
         (cv2.HOUGH_GRADIENT_ALT, 1.0, 150.0, 0.75),
@@ -301,11 +308,18 @@ def find_circles(
                                  param1=p1, param2=p2, minRadius=int(min_radius),
                                  maxRadius=int(np.ceil(max_radius)))
         if found is not None:
-            cands.extend((float(c[0]), float(c[1]), float(c[2])) for c in found.reshape(-1, 3))
+            # Best-voted first; a loose accumulator threshold can return thousands.
+            cands.extend((factor * (float(c[0]) + 0.5) - 0.5, factor * (float(c[1]) + 0.5) - 0.5,
+                          factor * float(c[2])) for c in found.reshape(-1, 3)[:24])
     if not cands:
         return []
-    refined = []
+    unique: list[tuple[float, float, float]] = []
     for c in cands:
+        if all(np.hypot(c[0] - q[0], c[1] - q[1]) > 0.25 * max(c[2], q[2])
+               or abs(c[2] - q[2]) > 0.25 * max(c[2], q[2]) for q in unique):
+            unique.append(c)
+    refined = []
+    for c in unique:
         rc = refine_circle(image, c)
         if rc is not None:
             refined.append(rc)
@@ -372,8 +386,8 @@ def radial_edges(
     circle: Sequence[float],
     center_px: Sequence[float] | None = None,
     outline: FloatArray | None = None,
-    half_width: float = 3.5,
-    step: float = 0.125,
+    half_width: float | None = None,
+    step: float | None = None,
     min_contrast: float = 0.3,
     max_rim_falloff: float = 0.1,
 ) -> tuple[FloatArray, FloatArray]:
@@ -395,6 +409,9 @@ def radial_edges(
     center_px : (u, v), optional — the point profiles radiate from (default the circle centre).
     outline : (M, 2) float, optional — points of the expected outline, one profile through
         each (default: 4 profiles per pixel of circumference on the circle).
+    half_width : float, optional — profile reach each side (default `profile_half_width`);
+        the inside and outside levels are fitted over its outer three sevenths.
+    step : float, optional — sample spacing (default half_width / 28).
     min_contrast : float — profiles whose step is below this fraction of the brightest
         profile's are dropped (hidden or unlit parts of the rim).
     max_rim_falloff : float — profiles whose inside darkens towards the rim by more than this
@@ -416,6 +433,10 @@ def radial_edges(
     dirs = outline - np.array([cu, cv])
     rad = np.linalg.norm(dirs, axis=1)
     dirs = dirs / np.maximum(rad, 1e-9)[:, None]
+    # Large spheres come from high-resolution photos, whose edges are blurred over more pixels
+    # (optics, demosaicing): the profile's reach grows with the radius.
+    half_width = profile_half_width(r) if half_width is None else float(half_width)
+    step = half_width / 28 if step is None else float(step)
     t = np.arange(-half_width, half_width + step / 2, step)
     xs = outline[:, 0:1] + dirs[:, 0:1] * t[None]
     ys = outline[:, 1:2] + dirs[:, 1:2] * t[None]
@@ -425,8 +446,8 @@ def radial_edges(
     # Local levels as straight lines fitted inside (2–3.5 px in) and outside (2–3.5 px out),
     # extrapolated to the edge: near the rim the shading still changes (a dim rim under a
     # brighter interior), and a flat inside level would pull the half-level point inwards.
-    inner = t <= -2.0
-    outer = t >= 2.0
+    inner = t <= -half_width * 4 / 7
+    outer = t >= half_width * 4 / 7
     lin = _line_fit(t[inner], prof[:, inner])
     lout = _line_fit(t[outer], prof[:, outer])
     level_t = 0.5 * ((lin[0] + lout[0])[:, None] + (lin[1] + lout[1])[:, None] * t[None])
@@ -437,7 +458,7 @@ def radial_edges(
     valid &= contrast >= min_contrast * np.max(contrast[valid])
     with np.errstate(divide="ignore", invalid="ignore"):
         falloff = -sign_step(lin, lout) * lin[1] / np.abs(lin[0] - lout[0])
-    valid &= falloff <= max_rim_falloff
+    valid &= falloff * (half_width / 3.5) <= max_rim_falloff  # per pixel at the 3.5 px reach
     sign = np.sign(lin[0] - lout[0])[:, None]
     above = (prof - level_t) * sign > 0  # True on the sphere's side of the level
     points, weights = [], []
@@ -466,6 +487,12 @@ def sign_step(lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatA
               ) -> FloatArray:
     """+1 where the sphere is brighter than its surroundings at the outline, −1 where darker."""
     return np.where(lin[0] >= lout[0], 1.0, -1.0)
+
+
+def profile_half_width(radius_px: float) -> float:
+    """Reach (pixels) of the edge profiles on either side of a sphere's outline: 3.5 px up to a
+    35 px radius, then a tenth of the radius (at most 15 px)."""
+    return float(np.clip(0.1 * radius_px, 3.5, 15.0))
 
 
 def _line_fit(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -984,7 +1011,7 @@ def detect_spheres_for_capture(
     capture : ffls.capture.Capture
     progress : callable(done, total), optional.
     """
-    from ffls.radiometry import load_radiance
+    from ffls.radiometry import load_radiance, reference_exposure
 
     paths = list(capture.photos_for_spheres)
     cache_file = None
@@ -1001,8 +1028,10 @@ def detect_spheres_for_capture(
             except (ValueError, KeyError, TypeError, OSError):
                 pass
 
+    reference = reference_exposure(paths)
+
     def load(p: Path) -> NDArray:
-        return luminance(load_radiance(p, capture.camera.response).radiance)
+        return luminance(load_radiance(p, capture.camera.response, reference).radiance)
 
     pct, _ = percentile_image(paths, load, max_photos, progress)
     result = detect_spheres(
