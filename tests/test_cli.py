@@ -373,17 +373,9 @@ def test_lights_goes_on_past_bad_photos(bad_photo_run):
     assert sum(e["status"] == "ok" for e in good) >= 17  # the run went on
 
 
-# Known gaps, owned by ffls.lights / ffls.radiometry (reported to the lead): strict, so that the
-# fix turns them into failures here and the marks are removed.
-NOT_YET_REJECTED = pytest.mark.xfail(
-    strict=True, reason="ffls lights accepts a greyscale or 16-bit photo among 8-bit colour "
-                        "ones without a reason (issue 5 item 5)")
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", [
-    pytest.param(name, id=what, marks=NOT_YET_REJECTED if what in ("greyscale", "16-bit") else ())
-    for name, (what, _) in sorted(BAD_PHOTOS.items())
+    pytest.param(name, id=what) for name, (what, _) in sorted(BAD_PHOTOS.items())
 ])
 def test_a_bad_photo_is_rejected_with_its_reason(bad_photo_run, name):
     cap, proc = bad_photo_run
@@ -424,12 +416,7 @@ def test_relight_goes_on_without_the_rejected_photos(bad_photo_run, tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("kind", [
-    pytest.param(kind, marks=pytest.mark.xfail(
-        strict=True, reason="ffls.spheres raises 'no spheres found in the photos' without "
-                            "naming the capture folder (and says nothing of dark photos)"))
-    for kind in ("all dark", "no spheres")
-])
+@pytest.mark.parametrize("kind", ["all dark", "no spheres"])
 def test_a_capture_without_usable_spheres_is_a_clear_error(small_capture, tmp_path, kind):
     need_command("lights")
     cap = _copy(small_capture, tmp_path / "cap")
@@ -444,4 +431,6 @@ def test_a_capture_without_usable_spheres_is_a_clear_error(small_capture, tmp_pa
     proc = ffls("lights", cap)
     line = assert_one_line_error(proc, 1)
     assert str(cap) in line and ("sphere" in line or "dark" in line), line
+    if kind == "all dark":
+        assert "dark" in line, line
     assert not (cap / "lights.json").exists()

@@ -244,7 +244,8 @@ def _declared_size(buf: NDArray[np.uint8]) -> tuple[int, int] | None:
         return None  # let OpenCV judge
 
 
-def _cv2_read(p: Path) -> NDArray[Any]:
+def _cv2_read(p: Path) -> tuple[NDArray[Any], int]:
+    """Decode with OpenCV: (H, W, 3) RGB and the number of colour channels the file stores."""
     import cv2
 
     buf = np.fromfile(p, dtype=np.uint8)
@@ -262,13 +263,14 @@ def _cv2_read(p: Path) -> NDArray[Any]:
         raise ImageReadError("cannot decode image (corrupt, truncated or unsupported)", p)
     if img.ndim == 2:
         img = img[..., None]
+    channels = 1 if img.shape[2] in (1, 2) else 3
     if img.shape[2] == 1:
         img = np.repeat(img, 3, axis=2)
     elif img.shape[2] == 4:
         img = img[..., :3]
     elif img.shape[2] == 2:  # grey + alpha
         img = np.repeat(img[..., :1], 3, axis=2)
-    return np.ascontiguousarray(img[..., ::-1])  # BGR → RGB
+    return np.ascontiguousarray(img[..., ::-1]), channels  # BGR → RGB
 
 
 def read_image(path: str | os.PathLike[str]) -> DecodedImage:
@@ -295,7 +297,7 @@ def read_image(path: str | os.PathLike[str]) -> DecodedImage:
         return rawfile.read_raw(p)
     if suffix not in IMAGE_SUFFIXES:
         raise ImageReadError(f"unsupported image type '{p.suffix}'", p)
-    pixels = _cv2_read(p)
+    pixels, channels = _cv2_read(p)
     if pixels.dtype == np.uint8:
         white = 255.0
         linear = False
@@ -309,6 +311,10 @@ def read_image(path: str | os.PathLike[str]) -> DecodedImage:
     else:
         raise ImageReadError(f"unsupported sample type {pixels.dtype}", p)
     meta = read_exif(p) if suffix in {".jpg", ".jpeg", ".tif", ".tiff"} else {}
+    # The stored sample format, so that a greyscale or 16-bit photo among 8-bit colour ones can
+    # be named (grey is replicated to RGB above and would otherwise pass unnoticed).
+    meta["channels"] = channels
+    meta["bit_depth"] = {np.dtype(np.uint8): 8, np.dtype(np.uint16): 16}.get(pixels.dtype, 32)
     return DecodedImage(pixels, p, linear=linear, white_level=white, metadata=meta)
 
 

@@ -1091,9 +1091,43 @@ def estimate_photo_light(
     if not np.all(np.isfinite(rad)):
         rad = np.where(np.isfinite(rad), rad, np.nan).astype(np.float32)
     try:
-        return estimate_light(rad, linear.saturated, spheres, pixels, params, image=name)
+        entry = estimate_light(rad, linear.saturated, spheres, pixels, params, image=name)
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
-        return _rejected(name, f"light estimation failed ({exc})")
+        entry = _rejected(name, f"light estimation failed ({exc})")
+    fmt = photo_format(linear.metadata)
+    if fmt is not None:
+        entry.extra["photo_format"] = fmt
+    return entry
+
+
+def photo_format(metadata: dict) -> str | None:
+    """The stored sample format of a photo, e.g. ``"8-bit colour"``; None when not known."""
+    bits = metadata.get("bit_depth")
+    if bits is None:
+        return None
+    return f"{bits}-bit {'greyscale' if metadata.get('channels') == 1 else 'colour'}"
+
+
+def reject_odd_formats(results: list[dict]) -> None:
+    """Reject, in place, accepted photos whose sample format differs from most of the capture's.
+
+    A greyscale or 16-bit photo among 8-bit colour ones went through another camera setting or
+    another conversion, so its values are not on the same radiometric scale as the others and
+    cannot enter the same linear combination (issue 5: named, not silently used).
+    """
+    from collections import Counter
+
+    formats = [r.get("photo_format") for r in results if r.get("photo_format")]
+    if not formats:
+        return
+    common = Counter(formats).most_common(1)[0][0]
+    for r in results:
+        fmt = r.get("photo_format")
+        if fmt and fmt != common and r.get("status") == STATUS_OK:
+            r.update(status=STATUS_REJECTED, direction=None, direction_camera=None,
+                     position_camera=None, irradiance=None,
+                     reason=f"photo is {fmt} but the capture's other photos are {common}; "
+                            "mixed formats cannot be combined")
 
 
 def prepare_spheres(
@@ -1311,6 +1345,7 @@ def estimate_capture_lights(
             for fut in as_completed(futures):
                 i, entry = fut.result()
                 done(i, entry)
+    reject_odd_formats([results[i] for i in range(total)])
     entries = [entry_from_dict(results[i], spheres.stage, where=f"photo {i}")
                for i in range(total)]
     records = [SphereRecord(s.center, s.radius, s.edge_residual_px, {

@@ -997,6 +997,10 @@ def percentile_image(
     return acc.result(), skipped
 
 
+# Brightest 0.1 % of the percentile image below this fraction of full scale: nothing was lit.
+DARK_LEVEL = 0.01
+
+
 def detect_spheres_for_capture(
     capture, progress: ProgressCallback | None = None, max_photos: int = 48,
     count: int | None = None, use_cache: bool = True,
@@ -1034,11 +1038,20 @@ def detect_spheres_for_capture(
         return luminance(load_radiance(p, capture.camera.response, reference).radiance)
 
     pct, _ = percentile_image(paths, load, max_photos, progress)
-    result = detect_spheres(
-        pct, capture.spheres.radius, capture.camera.K, capture.camera.distortion,
-        hints=capture.spheres.circles, count=count,
-        stage_origin=capture.stage.origin, stage_up=capture.stage.up,
-    )
+    try:
+        result = detect_spheres(
+            pct, capture.spheres.radius, capture.camera.K, capture.camera.distortion,
+            hints=capture.spheres.circles, count=count,
+            stage_origin=capture.stage.origin, stage_up=capture.stage.up,
+        )
+    except CaptureError as exc:
+        # Say which capture, and tell a shoot where the lamp never fired from one without spheres.
+        if float(np.percentile(pct, 99.9)) < DARK_LEVEL:
+            problem = ("every photo is dark: no sphere is lit in any of them (did the lamp fire? "
+                       "is the exposure long enough?)")
+        else:
+            problem = exc.problem
+        raise CaptureError(problem, capture.root) from None
     if cache_file is not None:
         from ffls.io import atomic_path, write_json_atomic
 
