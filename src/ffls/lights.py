@@ -76,7 +76,7 @@ FloatArray = NDArray[np.float64]
 ProgressCallback = Callable[[int, int], None]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
-LIGHTS_VERSION = 1
+LIGHTS_VERSION = 2  # 2: per-photo entries record photo_format
 
 
 @dataclass(frozen=True)
