@@ -20,7 +20,7 @@ from __future__ import annotations
 import functools
 import math
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,8 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ffls.errors import FflsError
-
-ProgressCallback = Callable[[int, int], None]
+from ffls.progress import ProgressCallback
 
 # The diagonal of a 36 × 24 mm frame, the reference of "35 mm equivalent" focal lengths
 # (CIPA DC-008 / EXIF 2.3 FocalLengthIn35mmFilm is defined by the angle of view).

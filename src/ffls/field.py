@@ -39,8 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ffls.errors import CaptureError, FflsError
-
-ProgressCallback = Callable[[int, int], None]
+from ffls.progress import ProgressCallback
 
 FORMAT_NAME = "ffls-field"
 FORMAT_VERSION = 1

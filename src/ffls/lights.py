@@ -46,7 +46,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -64,6 +64,7 @@ from ffls.lightsfile import (
     SphereRecord,
     entry_from_dict,
 )
+from ffls.progress import ProgressCallback
 from ffls.spheres import (
     SpherePixels,
     SpheresResult,
@@ -73,7 +74,6 @@ from ffls.spheres import (
 )
 
 FloatArray = NDArray[np.float64]
-ProgressCallback = Callable[[int, int], None]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
 LIGHTS_VERSION = 2  # 2: per-photo entries record photo_format

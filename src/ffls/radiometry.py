@@ -34,6 +34,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ffls.errors import FflsError, ImageReadError
 from ffls.io import DecodedImage, read_exif, read_image
+from ffls.progress import ProgressCallback
 
 # A pixel is saturated when any channel reaches this fraction of full scale.
 SATURATION_FRACTION = 0.995
@@ -47,7 +48,6 @@ CROSS_CLIP_WEIGHT = 0.05
 RESPONSE_FORMAT = "ffls-response"
 RESPONSE_VERSION = 1
 
-ProgressCallback = Callable[[int, int], None]
 
 
 class ResponseFileError(FflsError):

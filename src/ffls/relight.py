@@ -19,7 +19,7 @@ the Voronoi cells and light directions, and the resampled light map — are `hem
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +31,8 @@ from ffls import conventions as cv
 from ffls.envmap import EnvMap
 from ffls.errors import FflsError, LightsFileError, UsageError
 from ffls.field import ReflectanceField
+from ffls.progress import ProgressCallback
 from ffls.weights import assign_texels, light_weights
-
-ProgressCallback = Callable[[int, int], None]
 
 # Bytes of float32 scratch per float16 block: ~1.3 MB keeps the decoded block in this machine's
 # L2 (measured: 0.45–0.48 ns of CPU per value at N = 200 and 500, against 0.62–0.66 with blocks

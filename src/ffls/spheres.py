@@ -43,9 +43,9 @@ from ffls.conventions import (
     stage_frame_from_spheres,
 )
 from ffls.errors import CaptureError, FflsError
+from ffls.progress import ProgressCallback
 
 FloatArray = NDArray[np.float64]
-ProgressCallback = Callable[[int, int], None]
 
 # Rec. 709 luminance weights: the spheres are white, so one channel-weighted value per pixel
 # carries the shading with less noise than any single channel.

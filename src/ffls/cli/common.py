@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from collections.abc import Callable
 
-ProgressCallback = Callable[[int, int], None]
+from ffls.progress import ProgressCallback
 
 
 def jobs(args: argparse.Namespace) -> int:

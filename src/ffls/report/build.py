@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,10 +23,9 @@ from numpy.typing import NDArray
 from ffls.capture import Capture, load_capture
 from ffls.conventions import angle_between_deg, angles_from_direction
 from ffls.errors import FflsError
+from ffls.progress import ProgressCallback
 from ffls.report import figures as fg
 from ffls.report.html import Picture, Row, Section, Table, Text, write_report
-
-ProgressCallback = Callable[[int, int], None]
 
 REPORT_NAME = "report.html"
 # Contact-sheet tiles (evenly spaced; rejected photos are always shown) and photos averaged

@@ -8,16 +8,15 @@ random subset of the accepted photos (the paper's figure 9: 50 photos against al
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ffls.progress import ProgressCallback
 from ffls.report.build import RelitResult, SubsetResult
-
-ProgressCallback = Callable[[int, int], None]
 
 
 def _same_source(a: str, b: str) -> bool:

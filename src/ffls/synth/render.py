@@ -28,7 +28,7 @@ import os
 import re
 import subprocess
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -39,11 +39,10 @@ from numpy.typing import NDArray
 from ffls.capture import CACHE_DIR_NAME, MANIFEST_NAME, format_manifest
 from ffls.errors import FflsError
 from ffls.io import write_exr, write_jpeg, write_json_atomic, write_png, write_text_atomic
+from ffls.progress import ProgressCallback
 from ffls.synth import envmap_emitter, scene
 from ffls.synth.config import SynthConfig
 from ffls.synth.truth import TRUTH_NAME, truth_dict
-
-ProgressCallback = Callable[[int, int], None]
 
 PROBE_TIMEOUT_S = 300.0
 CACHE_SUBDIR = "synth"
