@@ -7,7 +7,11 @@ compared with Mitsuba's own render of the same scene under the upper hemisphere 
 
 Light sets: Fibonacci sets of N = 50, 200, 500 (one capture each), and a hand-held path of 500
 photos with random subsets of 50 and 200 (the paper's figure 9: "a subset of 50 randomly selected
-basis images").  Maps: a real probe from ``../shared/data/envmaps/`` (default: the paper's
+basis images"), shot with one lamp of fixed output (``lamp = "constant"``), so a photo's irradiance
+follows its distance over a 3× range, as on a real hand-held shoot.  A further column is the
+paper's sum without the irradiance division, given its best overall exposure (least squares
+against the truth): on the hand-held path it shows what weighting the nearer, brighter shots more
+costs.  Maps: a real probe from ``../shared/data/envmaps/`` (default: the paper's
 Uffizi probe) and the procedural ``sun``.  Directions: the true ones (``truth.json``) and, when
 ``ffls.lights`` is available, the ones it estimates from the spheres in the photos.  Negative
 control: the map turned by 180° about the up axis, relit with the true directions, against the
@@ -35,13 +39,14 @@ def rel_rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a - b) ** 2)) / np.sqrt(np.mean(b ** 2)))
 
 
-def render(out: Path, layout: str, count: int, args, seed: int, envmaps: tuple[str, ...]):
+def render(out: Path, layout: str, count: int, args, seed: int, envmaps: tuple[str, ...],
+           lamp: str = "even"):
     from ffls.synth.config import SynthConfig
     from ffls.synth.render import render_capture
 
     cfg = SynthConfig(light="directional", layout=layout, count=count, width=args.width,
                       height=args.height, spp=args.spp, seed=seed, direct_only=True,
-                      envmaps=envmaps, envmap_spp=args.truth_spp)
+                      envmaps=envmaps, envmap_spp=args.truth_spp, lamp=lamp)
     return render_capture(out, cfg)
 
 
@@ -105,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     captures = {("fibonacci", n): render(args.out / f"fibonacci{n}", "fibonacci", n, args, 0,
                                          maps if n == nmax else ())
                 for n in args.counts}
-    hh = render(args.out / f"handheld{nmax}", "handheld", nmax, args, 1, maps)
+    # The hand-held path is shot with one lamp: its irradiance follows the distance (1.4–2.5 m).
+    hh = render(args.out / f"handheld{nmax}-lamp", "handheld", nmax, args, 1, maps, "constant")
     t_render = time.perf_counter() - t0
     truth_a = json.loads((captures[("fibonacci", nmax)] / "truth.json").read_text())["envmaps"]
     truth_b = json.loads((hh / "truth.json").read_text())["envmaps"]
@@ -147,20 +153,27 @@ def main(argv: list[str] | None = None) -> int:
                 r = rl.relight_capture(cap, est, env, field=field, subset=subset)
                 est_err = rel_rmse(r.images[0], want)
                 n_est = len(r.lights.images)
+            # The paper's sum (no irradiance), given its best overall exposure: what is left is
+            # the error of weighting nearer, brighter shots more.
+            paper = rl.relight_capture(cap, lt, env, use_irradiance=False, field=field,
+                                       subset=subset).images[0].astype(np.float64)
+            paper *= np.sum(paper * want) / np.sum(paper * paper)
             rows.append((layout, n, gap, Path(m).stem if "/" in m else m, good, est_err,
-                         n_est if est is not None else None, control, noise))
+                         n_est if est is not None else None, rel_rmse(paper, want), control,
+                         noise))
     t_total = time.perf_counter() - t0
 
     print(f"relative RMSE vs Mitsuba, {args.width}×{args.height}, photos {args.spp} spp, truth "
           f"{args.truth_spp} spp, direct lighting; renders {t_render:.0f} s, total "
           f"{t_total:.0f} s")
     print("| light set | N | largest empty cap (radius) | map | true directions | "
-          "estimated by ffls lights (accepted) | map turned 180° (control) | truth noise |")
-    print("|---|---|---|---|---|---|---|---|")
-    for layout, n, gap, m, good, est_err, n_est, control, noise in rows:
+          "estimated by ffls lights (accepted) | paper: no irradiance, best exposure | "
+          "map turned 180° (control) | truth noise |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for layout, n, gap, m, good, est_err, n_est, paper, control, noise in rows:
         est_txt = "—" if est_err is None else f"{100 * est_err:.1f} % ({n_est})"
         print(f"| {layout} | {n} | {gap:.0f}° | {m} | {100 * good:.1f} % | {est_txt} | "
-              f"{100 * control:.1f} % | {100 * noise:.2f} % |")
+              f"{100 * paper:.1f} % | {100 * control:.1f} % | {100 * noise:.2f} % |")
     for root, (est, why) in estimated.items():
         if est is None:
             print(f"estimated directions for {root.name}: {why}")

@@ -5,8 +5,9 @@ For N = 200 and 500 photos of 1 MP (random radiance), in one run, medians of sev
 * a two-thread read-only pass over the float32 field (``np.max`` over each half in a thread) —
   the memory-bandwidth floor of anything that reads the field;
 * `ffls.relight.relight_field` with one map on the float32 field in memory (3 sgemv);
-* the same on the float16 cache memory-mapped from disk (blockwise decode, `ffls.field`),
-  after one warm-up run so the page cache holds it (as on any second relight);
+* the same on the float16 cache memory-mapped from disk (decoded on the fly by the compiled loop
+  of `ffls.float16_product`), after one warm-up run so the page cache holds it (as on any second
+  relight), and by the numpy fallback used where numba is missing;
 * K = 8 maps in one pass (sgemm) against 8 separate single-map passes;
 * the weights of a 1024×512 map for 500 lights (`ffls.weights.voronoi_weights`).
 
@@ -31,6 +32,7 @@ import numpy as np
 from ffls import conventions as cv
 from ffls import envmap as em
 from ffls import field as fl
+from ffls import float16_product as fp
 from ffls import relight as rl
 from ffls import weights as wt
 
@@ -104,6 +106,12 @@ def main(argv: list[str] | None = None) -> int:
             rl.relight_field(field16, w)  # warm the page cache
             t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats,
                               label="f16")
+            # the numpy fallback used where numba has no wheels, for comparison
+            fp.AVAILABLE, compiled = False, fp.AVAILABLE
+            try:
+                t16np = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3)
+            finally:
+                fp.AVAILABLE = compiled
             # CPU seconds (all threads): the work itself, insensitive to other processes
             c16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3, time.process_time)
             c32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), 3, time.process_time)
@@ -113,11 +121,12 @@ def main(argv: list[str] | None = None) -> int:
             err = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
             del field16, mm
         row = (n, data.nbytes / 1e9, t_read, t32, t32 / t_read, t16, t16 / t32,
-               t8 / (8 * t32), err, c32, c16)
+               t8 / (8 * t32), err, c32, c16, t16np / t32)
         rows.append(row)
         print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {row[4]:>9.3f} "
               f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e}; "
-              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f}; best of {args.repeats}: "
+              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f}; f16 numpy fallback/f32 "
+              f"{row[11]:.2f}; best of {args.repeats}: "
               f"f32/read {BEST['f32'] / BEST['read']:.3f}, "
               f"f16/f32 {BEST['f16'] / BEST['f32']:.3f})")
         del data, field32

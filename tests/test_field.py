@@ -10,6 +10,7 @@ import pytest
 
 from ffls import field as fl
 from ffls import radiometry
+from ffls import relight as rl
 from ffls.capture import load_capture
 from ffls.errors import CaptureError
 from ffls.io import read_exr, write_exr
@@ -72,6 +73,10 @@ def test_auto_dtype_falls_back_to_float16_memmap(capture):
     f32 = fl.build_field(capture, dtype="float32")
     rel = np.abs(f.photo(3) - f32.photo(3)) / np.maximum(f32.photo(3), 1e-3)
     assert rel.max() < 2.0 ** -10
+    # relighting the memory-mapped float16 cache agrees with the float32 field
+    w = np.random.default_rng(0).random((12, 3))
+    a, b = rl.relight_field(f, w), rl.relight_field(f32, w)
+    assert np.max(np.abs(a - b)) < 2.0 ** -10 * np.max(b)
     assert fl.choose_dtype(500, 10**6, memory_limit=6 * 10**9) == "float32"
     assert fl.choose_dtype(500, 10**6, memory_limit=5 * 10**9) == "float16"
 

@@ -10,6 +10,7 @@ import pytest
 from ffls import conventions as cv
 from ffls import envmap as em
 from ffls import field as fl
+from ffls import float16_product as fp
 from ffls import relight as rl
 from ffls.capture import load_capture
 from ffls.cli.main import main
@@ -39,6 +40,34 @@ def test_planar_sum_equals_float64_einsum(dtype, tol, k):
     assert np.max(np.abs(out - ref)) < tol * np.max(np.abs(ref))
     single = rl.relight_field(f, w[0])
     assert single.shape == (23, 29, 3) and np.allclose(single, out[0], rtol=1e-6, atol=1e-6)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize("n,k", [(4, 1), (9, 2), (30, 5)])
+def test_float16_product_over_many_blocks_equals_float64(monkeypatch, compiled, n, k):
+    # 3 sub-blocks and a ragged tail, photo counts with and without a remainder of four
+    if compiled and not fp.AVAILABLE:
+        pytest.skip("numba not installed")
+    monkeypatch.setattr(fp, "AVAILABLE", compiled)
+    rng = np.random.default_rng(n)
+    h, w_ = 7, 3 * fp.SUB_PIXELS // 7 + 5
+    photos = rng.gamma(1.0, 2.0, size=(n, h, w_, 3)).astype(np.float32)
+    photos[0, 0, 0] = 5e5  # beyond float16's range: the per-photo scale takes it
+    w = rng.normal(size=(k, n, 3))
+    f = fl.field_from_images(photos, dtype="float16")
+    decoded = np.stack([f.photo(i) for i in range(n)]).astype(np.float64)
+    ref = np.einsum("kic,ihwc->khwc", w, decoded)
+    for threads in (1, 2):
+        out = rl.relight_field(f, w, threads=threads)
+        assert np.max(np.abs(out - ref)) < 1e-5 * np.max(np.abs(ref))
+
+
+def test_float16_pixel_blocks_fit_the_accumulator_and_split_the_work():
+    assert fp.pixel_block(1, 10**6, 2) * 4 <= fp.ACCUMULATOR_BYTES
+    assert fp.pixel_block(8, 10**6, 2) * 4 * 8 <= fp.ACCUMULATOR_BYTES
+    assert fp.pixel_block(1, 10**6, 2) % fp.SUB_PIXELS == 0
+    # a small image still gives every thread a block
+    assert -(-20_000 // fp.pixel_block(1, 20_000, 2)) >= 2
 
 
 def test_float16_weights_too_large_for_the_shift_trick_are_still_exact():

@@ -18,7 +18,7 @@ from ffls.capture import load_capture
 from ffls.errors import FflsError
 from ffls.io import read_exr, read_image
 from ffls.radiometry import linear_to_srgb, load_radiance
-from ffls.synth import SynthConfig, light_layout, read_truth, render_capture, scene
+from ffls.synth import SynthConfig, layouts, light_layout, read_truth, render_capture, scene
 from ffls.synth import envmap_emitter as ee
 from ffls.synth import render as synth_render
 
@@ -552,13 +552,43 @@ def test_ldr_encoding_is_the_srgb_image_of_the_linear_render(four_kinds):
     assert np.percentile(rel, 99) < 0.03
 
 
-def test_point_and_area_lights_deliver_the_recorded_irradiance(four_kinds):
+@pytest.fixture(scope="module")
+def constant_lamps(tmp_path_factory) -> dict[str, Path]:
+    base = tmp_path_factory.mktemp("lamps")
+    common = dict(layout="handheld", count=3, width=96, height=72, spp=8, seed=2,
+                  lamp="constant", encoding="exr")
+    return {k: render_capture(base / k, SynthConfig(light=k, **common))
+            for k in ("point", "area", "directional")}
+
+
+def test_constant_lamp_irradiance_follows_the_distance(constant_lamps):
+    for light, out in constant_lamps.items():
+        truth = read_truth(out)
+        dist = layouts.handheld_layout(3, 2)[1]
+        irr = np.array([e["irradiance"] for e in truth["lights"]])
+        assert np.ptp(dist) > 0.1  # the path's distances differ enough to tell
+        if light == "area":
+            want = [scene.DEFAULT_IRRADIANCE * scene.square_irradiance_factor(0.1, d)
+                    / scene.square_irradiance_factor(0.1, 2.0) for d in dist]
+        else:  # inverse square from the 2 m reference
+            want = scene.DEFAULT_IRRADIANCE * (2.0 / dist) ** 2
+        assert np.allclose(irr, want, rtol=1e-9)
+        if light == "point":  # one lamp: the same radiant intensity in every photo
+            intensities = [e["intensity"] for e in truth["lights"]]
+            assert np.allclose(intensities, 4.0 * scene.DEFAULT_IRRADIANCE, rtol=1e-9)
+    with pytest.raises(ValueError, match="lamp"):
+        SynthConfig(lamp="bright")
+
+
+def test_point_and_area_lights_deliver_the_recorded_irradiance(four_kinds, constant_lamps):
     """Every lit sphere pixel under a near light shows ρ/π · E (d/|p − P|)² · n·l (inverse
     square law from the recorded position and irradiance; for the area light also × cos α,
     its Lambertian square facing the scene centre): checks the intensity and radiance units."""
     jj, ii = np.mgrid[0:72, 0:96]
-    for kind in ("point-png16", "area-exr"):
-        out = four_kinds[kind]
+    captures = [("point-png16", four_kinds["point-png16"]), ("area-exr", four_kinds["area-exr"]),
+                ("point-constant", constant_lamps["point"]),
+                ("area-constant", constant_lamps["area"])]
+    for kind, out in captures:
         truth = read_truth(out)
         K = np.array(truth["K"])
         R = truth["sphere_radius"]

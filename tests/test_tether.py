@@ -216,7 +216,7 @@ def test_live_coverage_estimates_each_photo_and_sends_the_light_into_the_gap(tmp
             assert not (cap / "lights.png").exists()
             continue
         assert u.status == "ok", u.message
-        assert angle_between_deg(u.direction, _truth_dirs(synthetic)[k]) < 3.0
+        assert angle_between_deg(u.direction, _truth_dirs(synthetic)[k]) < 3.0  # uncalibrated early
         png_sizes.append((cap / "lights.png").read_bytes())
         # the advice is the largest empty cap of the lights so far (truth ± estimation error)
         c_true, gap_true = largest_empty_cap(_truth_dirs(synthetic, k + 1))
@@ -236,7 +236,7 @@ def test_live_coverage_estimates_each_photo_and_sends_the_light_into_the_gap(tmp
     data = read_lights(cap / "lights.json")
     names, dirs, _ = data.accepted()
     assert len(names) == len(synthetic["photos"])
-    assert np.max(angle_between_deg(dirs, _truth_dirs(synthetic))) < 3.0
+    assert np.max(angle_between_deg(dirs, _truth_dirs(synthetic))) < 1.0
 
 
 def test_live_coverage_without_radius_says_why(tmp_path, synthetic):
@@ -339,6 +339,7 @@ def test_ffls_capture_against_the_virtual_gphoto2_camera(tmp_path, synthetic):
 
     names, dirs, _ = read_lights(cap / "lights.json").accepted()
     assert len(names) == len(photos)
+    # 10 photos: detected at 3 and 6, not yet calibrated (`tether.LIVE_CALIBRATION_MIN`)
     assert np.max(angle_between_deg(dirs, _truth_dirs(synthetic, len(photos)))) < 3.0
     advice = [line for line in lines if "next: azimuth" in line]
     assert len(advice) == len(photos) - 2

@@ -12,9 +12,10 @@ Float16 encoding: ``data[c, i] = float16(radiance / scales[i] + FLOAT16_OFFSET)`
 scale is a power of two (exact in binary floating point) putting the photo's maximum at ≤ 2¹⁵, so
 nothing overflows float16's 65504; the offset 2⁻¹⁴ (float16's smallest normal number) makes every
 stored value a positive *normal* float16.  That costs no precision (float16's spacing below 2⁻¹³ is
-2⁻²⁴ either way) and lets `ffls.relight` decode a block with one integer shift — the float16 bits
-shifted left by 13 are a float32 equal to the value × 2⁻¹¹² — instead of numpy's slow half-float
-cast; the 2¹¹² goes into the weights and the offset comes out exactly as one constant per channel.
+2⁻²⁴ either way) and lets the relight decode every value exactly with two integer operations — the
+float16 bits shifted left by 13, plus 112 in the exponent, are the same value as a float32
+(`ffls.float16_product`) — instead of numpy's slow half-float cast; the offset comes out exactly
+as one constant per channel.
 
 Caching protocol (resumable, never wrong): the planes live in one file written in place with
 ``os.pwrite``; ``records.json`` (written atomically) lists the photos whose slices are complete,

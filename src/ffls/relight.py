@@ -9,7 +9,8 @@ Nothing is normalised by a maximum: the result is in the photos' linear units ×
 
 The sum is one BLAS product per channel over the channel-planar field (`ffls.field`): an sgemv
 for one map, an sgemm reading the field once for K maps or rotations.  A float16 field is
-decoded blockwise by an integer shift (see `ffls.field`) in two threads.
+decoded on the fly by a compiled loop (`ffls.float16_product`), or without numba blockwise by an
+integer shift before a BLAS product.
 
 Figures 6–8 of the paper — the upper hemisphere on the equal-area concentric disc, the same with
 the Voronoi cells and light directions, and the resampled light map — are `hemisphere_disc`,
@@ -28,6 +29,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ffls import conventions as cv
+from ffls import float16_product
 from ffls.envmap import EnvMap
 from ffls.errors import FflsError, LightsFileError, UsageError
 from ffls.field import ReflectanceField
@@ -97,10 +99,26 @@ def relight_field(field: ReflectanceField, weights: ArrayLike,
 def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDArray[np.float32],
                      threads: int) -> None:
     """Blockwise float16 product (see `ffls.field` for the encoding)."""
+    offset = [field.offset * ws[:, :, c].sum(axis=1) for c in range(3)]  # (K,) per channel
+    data = field.data
+    if isinstance(data, np.memmap):  # a plain view: slicing a memmap subclass costs per block
+        data = np.ndarray(data.shape, data.dtype, buffer=data)
+    if float16_product.AVAILABLE:
+        for c in range(3):
+            wc = np.ascontiguousarray(ws[:, :, c], dtype=np.float32)
+            float16_product.weighted_sum(data[c].view(np.uint16), wc, out[c], threads)
+    else:
+        _relight_float16_numpy(data, ws, out, threads)
+    for c in range(3):
+        out[c] -= offset[c][:, None].astype(np.float32)
+
+
+def _relight_float16_numpy(data: NDArray[np.float16], ws: NDArray[np.float64],
+                           out: NDArray[np.float32], threads: int) -> None:
+    """The float16 product without numba: decode a block by a shift, then one BLAS product."""
     from threadpoolctl import threadpool_limits
 
     n = ws.shape[1]
-    npix = field.n_pixels
     block = float16_block(n)
     # bits << 13 of a positive normal float16 read as float32 is value · 2⁻¹¹²: put 2¹¹² into
     # the weights when they stay finite in float32, else decode exactly with an exponent add.
@@ -108,10 +126,7 @@ def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDAr
     shifted = big < 2.0 ** 126
     factor = 2.0 ** 112 if shifted else 1.0
     wf = [np.ascontiguousarray(ws[:, :, c] * factor, dtype=np.float32) for c in range(3)]
-    offset = [field.offset * ws[:, :, c].sum(axis=1) for c in range(3)]  # (K,) per channel
-    data = field.data
-    if isinstance(data, np.memmap):  # a plain view: slicing a memmap subclass costs per block
-        data = np.ndarray(data.shape, data.dtype, buffer=data)
+    npix = data.shape[2]
 
     def job(task: tuple[int, int, int]) -> None:
         # One task per thread and channel: a thread-pool dispatch per block costs more than
@@ -141,8 +156,6 @@ def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDAr
         else:
             with ThreadPoolExecutor(max_workers=threads) as pool:
                 list(pool.map(job, tasks))
-    for c in range(3):
-        out[c] -= offset[c][:, None].astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------

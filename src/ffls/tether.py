@@ -37,6 +37,11 @@ from ffls.errors import CaptureError, FflsError, ManifestError
 
 DEFAULT_INTERVAL = 4.0  # seconds, as in the paper (§4)
 IMAGES_DIR = "images"
+# Photos the live sphere calibration reads (of those so far, evenly spread): 12 keeps the pause
+# at a re-detection under ~10 s at 320×240 (`ffls lights` reads 24 once, at the end).
+LIVE_CALIBRATION_PHOTOS = 12
+# Fewer photos than this are not calibrated: from 3 the fit can move a centre enough to cost 5°.
+LIVE_CALIBRATION_MIN = 8
 
 PhotoCallback = Callable[[Path, int], None]
 
@@ -437,18 +442,24 @@ class LiveCoverage:
         return 3 if self.capture is not None and self.capture.spheres.circles else 8
 
     def _detect(self) -> bool:
-        from ffls.lights import params_for_capture
-        from ffls.spheres import detect_spheres_for_capture, footprint_from_name
+        from ffls.lights import params_for_capture, prepare_spheres
+        from ffls.spheres import footprint_from_name
 
         cap = self.capture
         n = len(cap.images)
+        params = params_for_capture(cap, calibration_photos=LIVE_CALIBRATION_PHOTOS,
+                                    calibrate=n >= LIVE_CALIBRATION_MIN)
         try:
-            self.spheres = detect_spheres_for_capture(cap, use_cache=False)
+            # Detected, then calibrated from the shading of the photos so far as `ffls lights`
+            # does: on a 20-photo 320×240 JPEG shoot the live directions' median error falls
+            # from 0.77° to 0.28° (max 1.43° → 0.49°); without calibration the silhouettes
+            # alone leave each centre a few millimetres off.
+            self.spheres = prepare_spheres(cap, params, use_cache=False)
         except (CaptureError, ValueError) as exc:
             self._problem = f"spheres not found yet ({getattr(exc, 'problem', exc)})"
             self._next_detection = n + max(2, n // 2)
             return False
-        self._params = params_for_capture(cap)
+        self._params = params
         self._pixels = self.spheres.pixels(footprint_from_name(self._params.footprint),
                                            self._params.min_cos_view)
         self._detected_at = n

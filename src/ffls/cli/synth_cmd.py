@@ -47,7 +47,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "(default: 2)")
     p.add_argument("--irradiance", type=float, default=DEFAULT_IRRADIANCE, metavar="E",
                    help="irradiance at the scene centre, facing the light, of every photo "
-                        f"(default: {DEFAULT_IRRADIANCE})")
+                        f"(with --lamp constant: at --distance) (default: {DEFAULT_IRRADIANCE})")
+    p.add_argument("--lamp", choices=("even", "constant"), default="even",
+                   help="even: every photo gets the same irradiance; constant: one lamp of "
+                        "fixed output, so a photo's irradiance follows its distance (the "
+                        "hand-held path's 1.4–2.5 m gives a 3× range) (default: even)")
     p.add_argument("--size", type=_size, default=(320, 240), metavar="WxH",
                    help="image size in pixels (default: 320x240)")
     p.add_argument("--spp", type=int, default=64, metavar="N",
@@ -96,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = SynthConfig(
             light=args.light, layout=layout, count=count, distance=args.distance,
-            irradiance=args.irradiance, width=width, height=height, spp=args.spp,
+            irradiance=args.irradiance, lamp=args.lamp, width=width, height=height, spp=args.spp,
             seed=args.seed, direct_only=args.direct_only, floor_albedo=args.floor_albedo,
             encoding=args.encoding, envmaps=tuple(args.envmap), envmap_spp=args.envmap_spp,
             variant=args.variant, threads=args.jobs,

@@ -28,7 +28,9 @@ The scene (metres, stage frame = Mitsuba world: z up, origin = centroid of the s
       ``area`` (the paper's 10 cm × 10 cm one-sided square facing the scene centre, radiance
       from its exact on-axis form factor).  Every photo has the same irradiance E at the scene
       centre on a surface facing the light (default 1.5: a sphere's lit peak ≈ 0.38, so 8-bit
-      photos are well exposed and spheres unsaturated even for a point light at 1.4 m).
+      photos are well exposed and spheres unsaturated even for a point light at 1.4 m), or
+      with ``--lamp constant`` one lamp of fixed output gives E at ``--distance`` and a photo's
+      irradiance follows its own distance (inverse square; the area light keeps its radiance).
     * **Integrator**: path tracer, ``max_depth`` 6 (interreflections) or 2 (``--direct-only``),
       Russian roulette from depth 2, box pixel filter, ``hide_emitters``.
     * **Shadows on the spheres**: ``truth.json`` gives, per photo and sphere, the fraction of its

@@ -11,6 +11,7 @@ ENCODINGS = ("exr", "png16", "png8", "jpg")
 ENCODING_SUFFIX = {"exr": "exr", "png16": "png", "png8": "png", "jpg": "jpg"}
 ENCODING_RESPONSE = {"exr": "linear", "png16": "linear", "png8": "srgb", "jpg": "srgb"}
 VARIANTS = ("auto", "scalar_rgb", "llvm_ad_rgb")
+LAMPS = ("even", "constant")
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,11 @@ class SynthConfig:
     distance : float — light distance for point/area lights of the grid, fibonacci and custom
         layouts (the handheld layout has its own, 1.4–2.5 m).
     irradiance : float — at the scene centre on a surface facing the light, for every photo
-        (point intensity I = E d², area radiance from the square's form factor).
+        (point intensity I = E d², area radiance from the square's form factor) with
+        ``lamp = "even"``; at `distance` with ``lamp = "constant"``.
+    lamp : str — ``even`` (every photo gets `irradiance`, whatever its distance) or
+        ``constant`` (one lamp of fixed output: a photo's irradiance follows its distance, as
+        on a real hand-held shoot — `ffls.synth.scene.lamp_irradiance`).
     width, height : int — image size in pixels.
     spp : int — samples per pixel of each photo.
     seed : int — the capture's seed; photo i renders with a seed derived from (seed, i).
@@ -53,6 +58,7 @@ class SynthConfig:
     distances: tuple[float, ...] | None = None
     distance: float = 2.0
     irradiance: float = scene.DEFAULT_IRRADIANCE
+    lamp: str = "even"
     width: int = 320
     height: int = 240
     spp: int = 64
@@ -73,6 +79,8 @@ class SynthConfig:
             raise ValueError(f"layout must be one of {', '.join(layouts.LAYOUT_NAMES)}")
         if self.encoding not in ENCODINGS:
             raise ValueError(f"encoding must be one of {', '.join(ENCODINGS)}")
+        if self.lamp not in LAMPS:
+            raise ValueError(f"lamp must be one of {', '.join(LAMPS)}")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant must be one of {', '.join(VARIANTS)}")
         if self.width < 8 or self.height < 8:

@@ -281,6 +281,13 @@ def manifest_text(config: SynthConfig) -> str:
     return format_manifest(data, comments)
 
 
+def _photo_irradiance(config: SynthConfig, distance: float | None) -> float:
+    """A photo's irradiance at the scene centre (`SynthConfig.lamp`)."""
+    if config.lamp == "even":
+        return config.irradiance
+    return scene.lamp_irradiance(config.light, config.irradiance, distance, config.distance)
+
+
 def _truth_names(sources: Sequence[str]) -> list[str]:
     names: list[str] = []
     for src in sources:
@@ -405,7 +412,7 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
         layout = config.light_layout()
     except ValueError as exc:
         raise FflsError(f"light layout: {exc}") from None
-    lights = [scene.make_light(config.light, d, r, config.irradiance)
+    lights = [scene.make_light(config.light, d, r, _photo_irradiance(config, r))
               for d, r in zip(layout.directions, layout.distances, strict=True)]
     names = image_names(len(lights), config.suffix)
     seeds = [image_seed(config.seed, i) for i in range(len(lights))]

@@ -421,6 +421,24 @@ class Light:
         return m
 
 
+def lamp_irradiance(kind: str, irradiance: float, distance: float | None,
+                    reference: float) -> float:
+    """Irradiance at the scene centre of a lamp of fixed output held at `distance`.
+
+    The lamp gives `irradiance` at the `reference` distance.  Point and directional lights
+    (a directional light stands for a far lamp whose distance still varies) fall off by the
+    inverse-square law; the square area light keeps its radiance, so E scales with
+    `square_irradiance_factor`.  Without a distance (a directional layout with none) E is
+    unchanged.
+    """
+    if distance is None:
+        return float(irradiance)
+    if kind == "area":
+        return float(irradiance * square_irradiance_factor(AREA_LIGHT_SIZE, distance)
+                     / square_irradiance_factor(AREA_LIGHT_SIZE, reference))
+    return float(irradiance * (reference / distance) ** 2)
+
+
 def make_light(kind: str, direction: ArrayLike, distance: float | None,
                irradiance: float) -> Light:
     """Validate and build a `Light` (directional lights drop the distance)."""
