@@ -1,6 +1,8 @@
 """Relighting speed: the planar sum against a read-only pass over the same bytes.
 
-For N = 200 and 500 photos of 1 MP (random radiance), in one run, medians of several repeats:
+For N = 200 and 500 photos of 1 MP (random radiance), in one run.  The read pass and the two
+relights are timed interleaved, each round in a rotated order, and each ratio is the median over
+rounds of the ratio within a round (a slow spell of the shared machine then hits both sides):
 
 * a two-thread read-only pass over the float32 field (``np.max`` over each half in a thread) —
   the memory-bandwidth floor of anything that reads the field;
@@ -50,6 +52,18 @@ def median_time(fn, repeats: int, clock=time.perf_counter, label: str | None = N
     return statistics.median(times)
 
 
+def interleaved(fns: dict, repeats: int) -> dict[str, list[float]]:
+    """Wall times of each function, `repeats` rounds, each round in a rotated order."""
+    names = list(fns)
+    times: dict[str, list[float]] = {k: [] for k in names}
+    for r in range(repeats):
+        for k in names[r % len(names):] + names[:r % len(names)]:
+            t0 = time.perf_counter()
+            fns[k]()
+            times[k].append(time.perf_counter() - t0)
+    return times
+
+
 def read_pass(pool: ThreadPoolExecutor, data: np.ndarray) -> None:
     flat = data.reshape(-1)
     half = flat.size // 2
@@ -95,23 +109,31 @@ def main(argv: list[str] | None = None) -> int:
         w = np.random.default_rng(1).random((n, 3))
         field32 = fl.ReflectanceField(data, tuple(map(str, range(n))), 1, args.pixels,
                                       np.ones(n))
-        t_read = median_time(lambda d=data: read_pass(pool, d), args.repeats, label="read")
-        t32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), args.repeats,
-                          label="f32")
         w8 = np.random.default_rng(2).random((8, n, 3))
-        t8 = median_time(lambda f=field32, w=w8: rl.relight_field(f, w), max(2, args.repeats // 2))
         with tempfile.TemporaryDirectory() as tmp:
             mm = float16_cache(data, Path(tmp))
             field16 = fl.ReflectanceField(mm, field32.images, 1, args.pixels, np.ones(n))
             rl.relight_field(field16, w)  # warm the page cache
-            t16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), args.repeats,
-                              label="f16")
+            # Interleaved, in a rotating order: a slow spell of the machine hits all three
+            # alike, and each ratio is taken within one repeat, then the median over repeats.
+            t = interleaved({"read": lambda d=data: read_pass(pool, d),
+                             "f32": lambda f=field32, w=w: rl.relight_field(f, w),
+                             "f16": lambda f=field16, w=w: rl.relight_field(f, w)},
+                            args.repeats)
+            t_read, t32, t16 = (statistics.median(t[k]) for k in ("read", "f32", "f16"))
+            r32 = statistics.median(a / b for a, b in zip(t["f32"], t["read"], strict=True))
+            r16 = statistics.median(a / b for a, b in zip(t["f16"], t["f32"], strict=True))
+            t8 = median_time(lambda f=field32, w=w8: rl.relight_field(f, w),
+                             max(2, args.repeats // 2))
+            t1 = median_time(lambda f=field32, w=w: rl.relight_field(f, w),
+                             max(2, args.repeats // 2))
             # the numpy fallback used where numba has no wheels, for comparison
             fp.AVAILABLE, compiled = False, fp.AVAILABLE
             try:
                 t16np = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3)
             finally:
                 fp.AVAILABLE = compiled
+            t16c = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3)
             # CPU seconds (all threads): the work itself, insensitive to other processes
             c16 = median_time(lambda f=field16, w=w: rl.relight_field(f, w), 3, time.process_time)
             c32 = median_time(lambda f=field32, w=w: rl.relight_field(f, w), 3, time.process_time)
@@ -120,15 +142,15 @@ def main(argv: list[str] | None = None) -> int:
             b = rl.relight_field(field32, w)
             err = float(np.max(np.abs(a - b)) / np.max(np.abs(b)))
             del field16, mm
-        row = (n, data.nbytes / 1e9, t_read, t32, t32 / t_read, t16, t16 / t32,
-               t8 / (8 * t32), err, c32, c16, t16np / t32)
+        row = (n, data.nbytes / 1e9, t_read, t32, r32, t16, r16, t8 / (8 * t1), err, c32, c16,
+               t16np / t16c)
         rows.append(row)
-        print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {row[4]:>9.3f} "
-              f"{t16:>8.3f} {row[6]:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e}; "
-              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f}; f16 numpy fallback/f32 "
-              f"{row[11]:.2f}; best of {args.repeats}: "
-              f"f32/read {BEST['f32'] / BEST['read']:.3f}, "
-              f"f16/f32 {BEST['f16'] / BEST['f32']:.3f})")
+        print(f"{n:>5} {row[1]:>7.2f} {t_read:>8.3f} {t32:>8.3f} {r32:>9.3f} "
+              f"{t16:>8.3f} {r16:>8.3f} {row[7]:>25.3f}   (f16 max rel. diff {err:.1e}; "
+              f"CPU s all threads: f32 {c32:.3f}, f16 {c16:.3f}; numpy fallback / compiled "
+              f"f16 {row[11]:.2f}; best of {args.repeats}: "
+              f"f32/read {min(t['f32']) / min(t['read']):.3f}, "
+              f"f16/f32 {min(t['f16']) / min(t['f32']):.3f})")
         del data, field32
 
     env = em.procedural_envmap("sun", 1024)

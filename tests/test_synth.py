@@ -564,6 +564,7 @@ def constant_lamps(tmp_path_factory) -> dict[str, Path]:
 def test_constant_lamp_irradiance_follows_the_distance(constant_lamps):
     for light, out in constant_lamps.items():
         truth = read_truth(out)
+        assert truth["lamp"] == "constant"
         dist = layouts.handheld_layout(3, 2)[1]
         irr = np.array([e["irradiance"] for e in truth["lights"]])
         assert np.ptp(dist) > 0.1  # the path's distances differ enough to tell
