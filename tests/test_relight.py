@@ -70,7 +70,7 @@ def test_float16_pixel_blocks_fit_the_accumulator_and_split_the_work():
     assert -(-20_000 // fp.pixel_block(1, 20_000, 2)) >= 2
 
 
-def test_float16_weights_too_large_for_the_shift_trick_are_still_exact():
+def test_float16_sum_stays_exact_with_huge_weights():
     rng = np.random.default_rng(0)
     photos = rng.random((5, 8, 8, 3)).astype(np.float32) * 1e4
     f = fl.field_from_images(photos, dtype="float16")

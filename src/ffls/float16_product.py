@@ -13,13 +13,15 @@ each photo's row sequentially over a large pixel block so the hardware prefetche
 Measured (`benchmarks/speed.py`) it runs at about the float32 sgemv's time while reading half
 the bytes.
 
-Without numba (a platform with no wheels) `ffls.relight` falls back to a numpy blockwise path.
+Without numba (a platform with no wheels) the same sum runs in numpy, 2–3× slower: a block of
+pixels is decoded by the same two integer operations into a scratch array, then one BLAS product.
 """
 
 from __future__ import annotations
 
 import importlib.util
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +37,10 @@ SUB_PIXELS = 2048
 # photo's row is then read in page-sized pieces).
 ACCUMULATOR_BYTES = 256 * 1024
 _LOCK = threading.Lock()  # numba's default thread pool must not be entered from two threads
+# numpy fallback: bytes of float32 scratch per block, ~1.3 MB to stay in L2 (measured: 0.45–0.48 ns
+# of CPU per value at N = 200 and 500, against 0.62–0.66 with blocks four to eight times larger).
+FALLBACK_BLOCK_BYTES = 1_300_000
+REBIAS = np.uint32(112 << 23)  # float16 → float32 exponent bias, in place (127 − 15) << 23
 
 
 def pixel_block(k: int, n_pixels: int, threads: int) -> int:
@@ -55,15 +61,21 @@ def weighted_sum(bits: NDArray[np.uint16], weights: NDArray[np.float32],
     bits : (N, P) uint16, C-contiguous — the float16 bits of positive normal values.
     weights : (K, N) float32, C-contiguous.
     out : (K, P) float32, C-contiguous — written in place.
-    threads : int — numba threads (at most numba's configured maximum).
+    threads : int — threads to use.
     """
-    if not AVAILABLE:
-        raise RuntimeError("numba is not installed")
+    if AVAILABLE:
+        _compiled_sum(bits, weights, out, threads)
+    else:
+        _numpy_sum(bits, weights, out, threads)
+
+
+def _compiled_sum(bits: NDArray[np.uint16], weights: NDArray[np.float32],
+                  out: NDArray[np.float32], threads: int) -> None:
     import numba
 
     from ffls._float16_kernel import product
-    k = weights.shape[0]
-    block = pixel_block(k, bits.shape[1], threads)
+
+    block = pixel_block(weights.shape[0], bits.shape[1], threads)
     with _LOCK:
         previous = numba.get_num_threads()
         numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
@@ -71,3 +83,35 @@ def weighted_sum(bits: NDArray[np.uint16], weights: NDArray[np.float32],
             product(bits, weights, out, block, SUB_PIXELS)
         finally:
             numba.set_num_threads(previous)
+
+
+def _numpy_sum(bits: NDArray[np.uint16], weights: NDArray[np.float32],
+               out: NDArray[np.float32], threads: int) -> None:
+    from threadpoolctl import threadpool_limits
+
+    n, npix = bits.shape
+    target = FALLBACK_BLOCK_BYTES / (4 * max(n, 1))
+    block = int(2 ** np.clip(np.round(np.log2(max(target, 1.0))), 8, 13))
+
+    def job(span: tuple[int, int]) -> None:
+        # One task per thread: a thread-pool dispatch per block costs more than the block's
+        # own work (thousands of blocks per call).
+        scratch = np.empty((n, block), dtype=np.uint32)
+        for p0 in range(span[0], span[1], block):
+            p1 = min(p0 + block, span[1])
+            b = scratch[:, : p1 - p0]
+            np.left_shift(bits[:, p0:p1], 13, out=b, dtype=np.uint32)
+            b += REBIAS
+            np.matmul(weights, b.view(np.float32), out=out[:, p0:p1])
+
+    # Contiguous pixel ranges, a multiple of the block, a few per thread for balance.
+    step = -(-npix // max(1, 2 * threads))
+    step = -(-step // block) * block
+    spans = [(s0, min(s0 + step, npix)) for s0 in range(0, npix, step)]
+    with threadpool_limits(1, "blas"):
+        if threads <= 1:
+            for span in spans:
+                job(span)
+        else:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                list(pool.map(job, spans))

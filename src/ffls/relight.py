@@ -9,8 +9,7 @@ Nothing is normalised by a maximum: the result is in the photos' linear units ×
 
 The sum is one BLAS product per channel over the channel-planar field (`ffls.field`): an sgemv
 for one map, an sgemm reading the field once for K maps or rotations.  A float16 field is
-decoded on the fly by a compiled loop (`ffls.float16_product`), or without numba blockwise by an
-integer shift before a BLAS product.
+decoded on the fly inside the product (`ffls.float16_product`).
 
 Figures 6–8 of the paper — the upper hemisphere on the equal-area concentric disc, the same with
 the Voronoi cells and light directions, and the resampled light map — are `hemisphere_disc`,
@@ -21,7 +20,6 @@ from __future__ import annotations
 
 import os
 from collections.abc import Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,16 +34,6 @@ from ffls.field import ReflectanceField
 from ffls.progress import ProgressCallback
 from ffls.weights import assign_texels, light_weights
 
-# Bytes of float32 scratch per float16 block: ~1.3 MB keeps the decoded block in this machine's
-# L2 (measured: 0.45–0.48 ns of CPU per value at N = 200 and 500, against 0.62–0.66 with blocks
-# four to eight times larger).
-FLOAT16_BLOCK_BYTES = 1_300_000
-
-
-def float16_block(n: int) -> int:
-    """Pixels per decoded block for an N-photo float16 field (a power of two, 256…8192)."""
-    target = FLOAT16_BLOCK_BYTES / (4 * max(n, 1))
-    return int(2 ** np.clip(np.round(np.log2(max(target, 1.0))), 8, 13))
 TONEMAPS = ("none", "reinhard", "filmic")
 
 
@@ -55,7 +43,7 @@ TONEMAPS = ("none", "reinhard", "filmic")
 
 
 def relight_field(field: ReflectanceField, weights: ArrayLike,
-                  threads: int = 2) -> NDArray[np.float32]:
+                  threads: int | None = None) -> NDArray[np.float32]:
     """Linear combinations of the field's photos.
 
     Parameters
@@ -63,7 +51,8 @@ def relight_field(field: ReflectanceField, weights: ArrayLike,
     field : ReflectanceField — N photos of H × W pixels.
     weights : (N, 3) or (K, N, 3) array_like — per photo and RGB channel (photo units → output
         units; already divided by irradiance if wanted).
-    threads : int — threads decoding a float16 field (BLAS keeps its own threads for float32).
+    threads : int, optional — threads summing a float16 field (default: the cores this
+        process may use; BLAS keeps its own threads for float32).
 
     Returns
     -------
@@ -76,6 +65,8 @@ def relight_field(field: ReflectanceField, weights: ArrayLike,
     if w.ndim != 3 or w.shape[1] != field.n_images or w.shape[2] != 3:
         raise ValueError(f"weights must be (N, 3) or (K, N, 3) with N = {field.n_images}, "
                          f"got {np.shape(weights)}")
+    if threads is None:
+        threads = os.cpu_count() or 1
     k, npix = w.shape[0], field.n_pixels
     # The photos' per-photo scales belong to the weights (exact: powers of two).
     ws = w * field.scales[None, :, None]
@@ -98,64 +89,15 @@ def relight_field(field: ReflectanceField, weights: ArrayLike,
 
 def _relight_float16(field: ReflectanceField, ws: NDArray[np.float64], out: NDArray[np.float32],
                      threads: int) -> None:
-    """Blockwise float16 product (see `ffls.field` for the encoding)."""
+    """The float16 product (see `ffls.field` for the encoding): stored values, then the offset."""
     offset = [field.offset * ws[:, :, c].sum(axis=1) for c in range(3)]  # (K,) per channel
     data = field.data
     if isinstance(data, np.memmap):  # a plain view: slicing a memmap subclass costs per block
         data = np.ndarray(data.shape, data.dtype, buffer=data)
-    if float16_product.AVAILABLE:
-        for c in range(3):
-            wc = np.ascontiguousarray(ws[:, :, c], dtype=np.float32)
-            float16_product.weighted_sum(data[c].view(np.uint16), wc, out[c], threads)
-    else:
-        _relight_float16_numpy(data, ws, out, threads)
     for c in range(3):
+        wc = np.ascontiguousarray(ws[:, :, c], dtype=np.float32)
+        float16_product.weighted_sum(data[c].view(np.uint16), wc, out[c], threads)
         out[c] -= offset[c][:, None].astype(np.float32)
-
-
-def _relight_float16_numpy(data: NDArray[np.float16], ws: NDArray[np.float64],
-                           out: NDArray[np.float32], threads: int) -> None:
-    """The float16 product without numba: decode a block by a shift, then one BLAS product."""
-    from threadpoolctl import threadpool_limits
-
-    n = ws.shape[1]
-    block = float16_block(n)
-    # bits << 13 of a positive normal float16 read as float32 is value · 2⁻¹¹²: put 2¹¹² into
-    # the weights when they stay finite in float32, else decode exactly with an exponent add.
-    big = float(np.max(np.abs(ws), initial=0.0)) * 2.0 ** 112
-    shifted = big < 2.0 ** 126
-    factor = 2.0 ** 112 if shifted else 1.0
-    wf = [np.ascontiguousarray(ws[:, :, c] * factor, dtype=np.float32) for c in range(3)]
-    npix = data.shape[2]
-
-    def job(task: tuple[int, int, int]) -> None:
-        # One task per thread and channel: a thread-pool dispatch per block costs more than
-        # the block's own work (thousands of blocks per call).
-        c, start, stop = task
-        buf = np.empty((n, block), dtype=np.uint32)
-        src = data[c]
-        w = wf[c]
-        dst = out[c]
-        for p0 in range(start, stop, block):
-            p1 = min(p0 + block, stop)
-            b = buf[:, : p1 - p0]
-            np.left_shift(src[:, p0:p1].view(np.uint16), 13, out=b, dtype=np.uint32)
-            if not shifted:
-                b += np.uint32(112 << 23)  # exact float16 → float32 for positive normals
-            np.matmul(w, b.view(np.float32), out=dst[:, p0:p1])
-
-    # Contiguous pixel ranges, a multiple of the block, a few per thread for balance.
-    parts = max(1, 2 * threads)
-    step = -(-npix // parts)
-    step = -(-step // block) * block
-    tasks = [(c, s0, min(s0 + step, npix)) for c in range(3) for s0 in range(0, npix, step)]
-    with threadpool_limits(1, "blas"):
-        if threads <= 1:
-            for t in tasks:
-                job(t)
-        else:
-            with ThreadPoolExecutor(max_workers=threads) as pool:
-                list(pool.map(job, tasks))
 
 
 # --------------------------------------------------------------------------------------------
