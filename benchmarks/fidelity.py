@@ -11,7 +11,9 @@ basis images"), shot with one lamp of fixed output (``lamp = "constant"``), so a
 follows its distance over a 3× range, as on a real hand-held shoot.  A further column is the
 paper's sum without the irradiance division, given its best overall exposure (least squares
 against the truth): on the hand-held path it shows what weighting the nearer, brighter shots more
-costs.  Maps: a real probe from ``../shared/data/envmaps/`` (default: the paper's
+costs.  "Linear filter" is ffls's smooth reconstruction (``--filter linear``: each direction
+shared among the three photos around it) with the true directions, against the box filter's
+"true directions" column.  Maps: a real probe from ``../shared/data/envmaps/`` (default: the paper's
 Uffizi probe) and the procedural ``sun``.  Directions: the true ones (``truth.json``) and, when
 ``ffls.lights`` is available, the ones it estimates from the spheres in the photos.  Negative
 control: the map turned by 180° about the up axis, relit with the true directions, against the
@@ -158,9 +160,12 @@ def main(argv: list[str] | None = None) -> int:
             paper = rl.relight_capture(cap, lt, env, use_irradiance=False, field=field,
                                        subset=subset).images[0].astype(np.float64)
             paper *= np.sum(paper * want) / np.sum(paper * paper)
+            # ffls's smooth reconstruction instead of the box filter (true directions)
+            linear = rl.relight_capture(cap, lt, env, field=field, subset=subset,
+                                        method="linear").images[0]
             rows.append((layout, n, gap, Path(m).stem if "/" in m else m, good, est_err,
-                         n_est if est is not None else None, rel_rmse(paper, want), control,
-                         noise))
+                         n_est if est is not None else None, rel_rmse(paper, want),
+                         rel_rmse(linear, want), control, noise))
     t_total = time.perf_counter() - t0
 
     print(f"relative RMSE vs Mitsuba, {args.width}×{args.height}, photos {args.spp} spp, truth "
@@ -168,12 +173,13 @@ def main(argv: list[str] | None = None) -> int:
           f"{t_total:.0f} s")
     print("| light set | N | largest empty cap (radius) | map | true directions | "
           "estimated by ffls lights (accepted) | paper: no irradiance, best exposure | "
-          "map turned 180° (control) | truth noise |")
-    print("|---|---|---|---|---|---|---|---|---|")
-    for layout, n, gap, m, good, est_err, n_est, paper, control, noise in rows:
+          "linear filter | map turned 180° (control) | truth noise |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for layout, n, gap, m, good, est_err, n_est, paper, linear, control, noise in rows:
         est_txt = "—" if est_err is None else f"{100 * est_err:.1f} % ({n_est})"
         print(f"| {layout} | {n} | {gap:.0f}° | {m} | {100 * good:.1f} % | {est_txt} | "
-              f"{100 * paper:.1f} % | {100 * control:.1f} % | {100 * noise:.2f} % |")
+              f"{100 * paper:.1f} % | {100 * linear:.1f} % | {100 * control:.1f} % | "
+              f"{100 * noise:.2f} % |")
     for root, (est, why) in estimated.items():
         if est is None:
             print(f"estimated directions for {root.name}: {why}")

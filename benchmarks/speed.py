@@ -11,7 +11,8 @@ rounds of the ratio within a round (a slow spell of the shared machine then hits
   of `ffls.float16_product`), after one warm-up run so the page cache holds it (as on any second
   relight), and by the numpy fallback used where numba is missing;
 * K = 8 maps in one pass (sgemm) against 8 separate single-map passes;
-* the weights of a 1024×512 map for 500 lights (`ffls.weights.voronoi_weights`).
+* the weights of a 1024×512 map for 500 lights (`ffls.weights.voronoi_weights`, and for
+  comparison `linear_weights`, the smooth reconstruction, which has no target).
 
 Targets (issue 4): float32 relight ≤ 1.15× the read pass, float16 ≤ 2× the float32 relight,
 weights ≤ 0.1 s.  Run: ``.venv/bin/python benchmarks/speed.py`` (needs ~10 GB of memory and
@@ -162,10 +163,12 @@ def main(argv: list[str] | None = None) -> int:
                       label="weights")
     t_wf = median_time(lambda: wt.voronoi_weights(lights, env, "full"), max(args.repeats, 7))
     c_w = median_time(lambda: wt.voronoi_weights(lights, env, "upper"), 5, time.process_time)
+    t_lin = median_time(lambda: wt.linear_weights(lights, env, "upper"), 5)
     t_geo = median_time(lambda: em.layout_geometry("latlong", 512, 1024), 3)
     print(f"weights, 1024×512 map, 500 lights: upper hemisphere {t_w:.3f} s (best "
           f"{BEST['weights']:.3f} s, CPU {c_w:.3f} s), "
-          f"full sphere {t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s)")
+          f"full sphere {t_wf:.3f} s (texel geometry, once per map: {t_geo:.3f} s); "
+          f"--filter linear: {t_lin:.3f} s")
     print(f"1-min load average at the end {os.getloadavg()[0]:.1f}")
     ok = (all(r[4] <= 1.15 for r in rows) and all(r[6] <= 2.0 for r in rows) and t_w <= 0.1)
     print("targets (f32/read ≤ 1.15, f16/f32 ≤ 2, weights ≤ 0.1 s):", "met" if ok else "NOT met")

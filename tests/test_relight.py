@@ -115,6 +115,26 @@ def test_irradiance_division_makes_lamp_distance_irrelevant_and_nothing_is_norma
     assert np.allclose(brighter, 10 * even, rtol=1e-5)
 
 
+def test_linear_filter_reproduces_a_small_sun_far_better_than_the_box_filter(tmp_path):
+    # Measured on this scene: sun N = 50 1.1 % (box filter 7.3 %), N = 200 0.33 % (2.9 %); on
+    # the smooth overcast sky the box filter, a midpoint rule, stays ahead (0.04 % against 0.22 %
+    # at N = 200).  The limits are about twice the measured errors.
+    normals, albedo = scene_normals()
+    for n, sun_limit in ((50, 0.025), (200, 0.007)):
+        cap = load_capture(write_capture(tmp_path / f"c{n}", fibonacci_hemisphere(n)))
+        sun = em.procedural_envmap("sun", 256)
+        want = truth(normals, albedo, sun)
+        box = rel_rmse(rl.relight_capture(cap, None, sun, cache=False).images[0], want)
+        res = rl.relight_capture(cap, None, [sun, sun.rotated(180.0)], cache=False,
+                                 method="linear")
+        assert rel_rmse(res.images[0], want) < sun_limit
+        assert box > 4 * rel_rmse(res.images[0], want)
+        assert rel_rmse(res.images[1], want) > 10 * rel_rmse(res.images[0], want)
+    sky = em.procedural_envmap("overcast", 256)
+    linear = rl.relight_capture(cap, None, sky, cache=False, method="linear").images[0]
+    assert rel_rmse(linear, truth(normals, albedo, sky)) < 0.005
+
+
 @pytest.mark.parametrize("name,n,limit", [("overcast", 200, 0.002), ("windows", 200, 0.01),
                                           ("sun", 400, 0.02), ("sun", 50, 0.12)])
 def test_relit_lambertian_scene_matches_the_direct_integral(tmp_path, name, n, limit):
@@ -273,6 +293,13 @@ def test_cli_relight(tmp_path, capsys):
     want = rl.relight_capture(load_capture(cap), None, env, cache=False).images[0]
     assert np.allclose(read_exr(out), want, rtol=1e-5, atol=1e-9)
     assert len(list((tmp_path / "figs").glob("*.png"))) == 3
+    # the smooth reconstruction
+    rc = main(["-q", "relight", str(cap), "--envmap", "procedural:sun", "-o",
+               str(tmp_path / "linear.exr"), "--filter", "linear"])
+    assert rc == 0
+    want = rl.relight_capture(load_capture(cap), None, em.load_envmap("procedural:sun"),
+                              cache=False, method="linear").images[0]
+    assert np.allclose(read_exr(tmp_path / "linear.exr"), want, rtol=1e-5, atol=1e-9)
     # several maps into a folder, PNG
     rc = main(["-q", "relight", str(cap), "--envmap", "procedural:sun", "--envmap",
                "procedural:ceiling", "-o", str(tmp_path / "many"), "--format", "png",

@@ -135,3 +135,102 @@ def test_bad_input():
         wt.voronoi_weights([[0.0, 0.0, 1.0]], env, "lower")
     with pytest.raises(ValueError, match="method"):
         wt.light_weights([[0.0, 0.0, 1.0]], env, method="gaussian")
+
+
+# ---------------------------------------------------------------------------------------------
+# Linear interpolation between lights (method="linear")
+# ---------------------------------------------------------------------------------------------
+
+
+def upper_fibonacci(n):
+    d = fibonacci_sphere(2 * n)
+    return d[d[:, 2] > 0]
+
+
+def one_texel_map(row, col, rgb=(2.0, 3.0, 5.0), shape=(64, 128)):
+    pixels = np.zeros(shape + (3,), np.float32)
+    pixels[row, col] = rgb
+    return em.envmap_from_array(pixels)
+
+
+@pytest.mark.parametrize("name", ["sun", "ceiling", "artificial"])
+@pytest.mark.parametrize("domain", ["upper", "full"])
+def test_linear_weights_conserve_energy(name, domain):
+    env = em.procedural_envmap(name, 256).rotated(33.0)
+    lights = random_lights(50, 3)
+    lights[:, 2] = np.abs(lights[:, 2])
+    w = wt.linear_weights(lights, env, domain)
+    assert np.allclose(w.sum(axis=0), env.integral(domain), rtol=1e-9)
+    assert np.all(w >= 0)
+
+
+def test_linear_weights_reproduce_the_direction_of_a_point_source():
+    # Barycentric shares inside a triangle of lights: Σ wᵢ lᵢ points exactly at the texel
+    # (linear precision), where the box filter points at the nearest light, degrees away.
+    lights = upper_fibonacci(60)
+    tri = wt.triangulate(lights)
+    row, col = 20, 77
+    env = one_texel_map(row, col)
+    d = env.directions[row, col]
+    idx, share = wt.interpolation_weights(tri, d[None])
+    assert np.all(idx[0] < len(lights)) and np.count_nonzero(share[0]) == 3
+    w = wt.light_weights(lights, env, "upper", "linear")
+    assert np.count_nonzero(w[:, 0]) == 3
+    centroid = (w[:, 0] @ lights) / np.linalg.norm(w[:, 0] @ lights)
+    assert cv.angle_between_deg(centroid, d) < 1e-9
+    nearest = lights[np.argmax(wt.voronoi_weights(lights, env)[:, 0])]
+    assert cv.angle_between_deg(nearest, d) > 1.0
+    assert w[:, 1].sum() == pytest.approx(3.0 * env.solid_angles[row, col], rel=1e-12)
+
+
+def test_linear_weights_give_a_light_direction_to_that_photo_alone():
+    row, col = 12, 40
+    env = one_texel_map(row, col)
+    lights = np.vstack([env.directions[row, col], upper_fibonacci(40)])
+    w = wt.linear_weights(lights, env, "upper")
+    assert w[0, 0] == pytest.approx(2.0 * env.solid_angles[row, col], rel=1e-9)
+    assert np.sum(w[1:, 0]) < 1e-9 * w[0, 0]
+
+
+def test_linear_weights_vary_continuously_as_a_source_moves():
+    # A 1° step of a small source moves its weights by about 1° of a cell's share; the box
+    # filter jumps from one photo to the next when the source crosses a cell border.
+    lights = upper_fibonacci(40)
+    tri = wt.triangulate(lights)
+    path = cv.direction_from_angles(np.full(91, 50.0), np.linspace(0.0, 90.0, 91))
+    idx, share = wt.interpolation_weights(tri, path)
+    dense = np.zeros((91, len(lights)))
+    np.add.at(dense, (np.repeat(np.arange(91), 3), idx.ravel()), share.ravel())
+    assert np.allclose(dense.sum(axis=1), 1.0)
+    assert np.max(np.abs(np.diff(dense, axis=0)).sum(axis=1)) < 0.25
+    nearest = np.argmax(path @ lights.T, axis=1)
+    assert np.count_nonzero(np.diff(nearest)) >= 3  # the box filter jumps several times
+
+
+def test_linear_weights_below_the_lowest_lights_go_to_the_lights_around():
+    # Lights only above 40° elevation: a texel at the horizon still falls to real lights (a
+    # helper direction's share is handed on), and the lower hemisphere too with domain="full".
+    lights = upper_fibonacci(60)
+    lights = lights[lights[:, 2] > np.sin(np.radians(40))]
+    tri = wt.triangulate(lights)
+    probe = cv.normalize(np.random.default_rng(5).normal(size=(2000, 3)))
+    idx, share = wt.interpolation_weights(tri, probe)
+    assert np.all((idx >= 0) & (idx < len(lights)))
+    assert np.allclose(share.sum(axis=1), 1.0) and np.all(share >= 0)
+    horizon = cv.direction_from_angles(90.0, 17.0)
+    i, s = wt.interpolation_weights(tri, horizon[None])
+    used = lights[i[0][s[0] > 0]]
+    assert np.all(cv.angle_between_deg(used, horizon) < 75)  # lights on that side
+
+
+@pytest.mark.parametrize("lights", [np.array([[0.0, 0.0, 1.0]]),
+                                    np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.2]]),
+                                    np.repeat(upper_fibonacci(10), 2, axis=0)],
+                         ids=["one", "two", "duplicates"])
+def test_linear_weights_with_few_or_repeated_lights(lights):
+    env = em.procedural_envmap("ceiling", 64)
+    w = wt.linear_weights(lights, env, "upper")
+    assert w.shape == (len(lights), 3)
+    assert np.allclose(w.sum(axis=0), env.integral("upper"), rtol=1e-9)
+    if len(lights) == 1:
+        assert np.allclose(w[0], env.integral("upper"))

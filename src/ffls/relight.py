@@ -194,7 +194,8 @@ def relight_capture(capture, lights: object = None, envmaps: EnvMap | Sequence[E
                     rotations_deg: Sequence[float] | None = None, domain: str = "upper",
                     use_irradiance: bool = True, field: ReflectanceField | None = None,
                     dtype: str = "auto", cache: bool = True, subset: Sequence[str] | None = None,
-                    jobs: int = 1, progress: ProgressCallback | None = None) -> RelightResult:
+                    jobs: int = 1, progress: ProgressCallback | None = None,
+                    method: str = "voronoi") -> RelightResult:
     """Relight a capture under one or more light maps.
 
     Parameters
@@ -210,6 +211,8 @@ def relight_capture(capture, lights: object = None, envmaps: EnvMap | Sequence[E
         every accepted photo has one).  False reproduces the paper.
     field : a prebuilt field (else `ffls.field.build_field` with `dtype`, `cache`, `jobs`).
     subset : optional — use only these photos (names relative to the root) among the accepted.
+    method : ``"voronoi"`` (the paper's box filter) or ``"linear"`` (interpolation between
+        the three lights around each direction; `ffls.weights.linear_weights`).
 
     Returns
     -------
@@ -234,7 +237,7 @@ def relight_capture(capture, lights: object = None, envmaps: EnvMap | Sequence[E
         field = build_field(capture, dtype=dtype, cache=cache, jobs=jobs, progress=progress)
     index = field.index_of(lt.images)
     irr = lt.irradiance if use_irradiance else None
-    w = photo_weights(field.n_images, index, lt.directions, envs, irr, domain)
+    w = photo_weights(field.n_images, index, lt.directions, envs, irr, domain, method)
     images = relight_field(field, w)
     if images.ndim == 3:
         images = images[None]

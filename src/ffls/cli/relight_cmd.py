@@ -45,6 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="lights.json or .lp to use (default: CAPTURE/lights.json)")
     p.add_argument("--full-sphere", action="store_true",
                    help="integrate the whole sphere, not only the upper hemisphere")
+    p.add_argument("--filter", choices=("voronoi", "linear"), default="voronoi",
+                   help="how the map is shared among the photos: voronoi (the paper: every "
+                        "direction to its nearest photo's cell) or linear (between the three "
+                        "photos around each direction, by spherical barycentric coordinates: "
+                        "small bright sources blend instead of jumping) (default: voronoi)")
     p.add_argument("--no-irradiance", action="store_true",
                    help="do not divide by each photo's irradiance (the paper's weights)")
     p.add_argument("--tonemap", choices=TONEMAPS, default="none",
@@ -136,7 +141,7 @@ def _run(args: argparse.Namespace) -> int:
             batch = 12
             for b0 in range(0, len(rotations), batch):
                 res = rl.relight_capture(capture, lights, env, rotations[b0:b0 + batch], domain,
-                                         use_irr, field=field)
+                                         use_irr, field=field, method=args.filter)
                 for img in res.images:
                     if ev is None:
                         ev = rl.auto_exposure_ev(img) if args.auto_exposure else 0.0
@@ -144,7 +149,8 @@ def _run(args: argparse.Namespace) -> int:
                 bar(min(b0 + batch, len(rotations)), len(rotations))
             rl.write_animation(out, frames, args.fps)
         else:
-            res = rl.relight_capture(capture, lights, env, None, domain, use_irr, field=field)
+            res = rl.relight_capture(capture, lights, env, None, domain, use_irr, field=field,
+                                     method=args.filter)
             img = res.images[0]
             ev = rl.auto_exposure_ev(img) if (args.auto_exposure and
                                               out.suffix.lower() in LDR) else 0.0
