@@ -70,12 +70,13 @@ def test_upper_hemisphere_cells_of_a_mirror_symmetric_set():
 
 @pytest.mark.parametrize("name", ["sun", "ceiling", "artificial"])
 @pytest.mark.parametrize("domain", ["upper", "full"])
-def test_energy_is_conserved(name, domain):
+@pytest.mark.parametrize("method", wt.METHODS)
+def test_energy_is_conserved(name, domain, method):
     env = em.procedural_envmap(name, 256).rotated(33.0)
     lights = random_lights(50, 3)
     lights[:, 2] = np.abs(lights[:, 2])
-    w = wt.voronoi_weights(lights, env, domain)
-    assert np.allclose(w.sum(axis=0), env.integral(domain), rtol=1e-3)
+    w = wt.light_weights(lights, env, domain, method)
+    assert np.allclose(w.sum(axis=0), env.integral(domain), rtol=1e-9)
     assert np.all(w >= 0)
 
 
@@ -151,17 +152,6 @@ def one_texel_map(row, col, rgb=(2.0, 3.0, 5.0), shape=(64, 128)):
     pixels = np.zeros(shape + (3,), np.float32)
     pixels[row, col] = rgb
     return em.envmap_from_array(pixels)
-
-
-@pytest.mark.parametrize("name", ["sun", "ceiling", "artificial"])
-@pytest.mark.parametrize("domain", ["upper", "full"])
-def test_linear_weights_conserve_energy(name, domain):
-    env = em.procedural_envmap(name, 256).rotated(33.0)
-    lights = random_lights(50, 3)
-    lights[:, 2] = np.abs(lights[:, 2])
-    w = wt.linear_weights(lights, env, domain)
-    assert np.allclose(w.sum(axis=0), env.integral(domain), rtol=1e-9)
-    assert np.all(w >= 0)
 
 
 def test_linear_weights_reproduce_the_direction_of_a_point_source():
