@@ -29,6 +29,7 @@ from ffls.capture import load_capture
 from ffls.lights import estimate_capture_lights, params_for_capture
 from ffls.synth.config import SynthConfig
 from ffls.synth.render import render_capture
+from ffls.synth.truth import sphere_circles
 
 
 def layout_with_hole(n: int = 30) -> tuple[tuple[float, float, float], ...]:
@@ -44,15 +45,7 @@ def layout_with_hole(n: int = 30) -> tuple[tuple[float, float, float], ...]:
 
 def hinted_manifest(root: Path) -> str:
     """The capture's ffls.toml with the true sphere circles as ``[spheres] circles`` hints."""
-    truth = json.loads((root / "truth.json").read_text())
-    K = np.array(truth["K"])
-    R = truth["sphere_radius"]
-    circles = []
-    for s in truth["spheres"]:
-        c = np.array(s["center_camera"])
-        u, v = cv.rays_to_pixels(c[None], K)[0]
-        circles.append([round(float(u), 2), round(float(v), 2),
-                        round(float(K[0, 0] * R / np.sqrt(c @ c - R * R)), 2)])
+    circles = sphere_circles(json.loads((root / "truth.json").read_text()))
     return (root / "ffls.toml").read_text().replace(
         "[images]", f"circles = {json.dumps(circles)}\n\n[images]")
 

@@ -16,7 +16,7 @@ import pytest
 
 from ffls import tether
 from ffls.cli.main import main
-from ffls.conventions import angle_between_deg, direction_from_angles, rays_to_pixels
+from ffls.conventions import angle_between_deg, direction_from_angles
 from ffls.coverage import largest_empty_cap
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -168,6 +168,7 @@ def synthetic(tmp_path_factory):
     """A small JPEG capture rendered by ffls.synth, with circle hints from its truth."""
     from ffls.synth.config import SynthConfig
     from ffls.synth.render import render_capture
+    from ffls.synth.truth import sphere_circles
 
     out = tmp_path_factory.mktemp("synthetic")
     dirs = gap_layout()
@@ -175,14 +176,7 @@ def synthetic(tmp_path_factory):
                                     width=160, height=120, spp=16, encoding="jpg", seed=3,
                                     variant="scalar_rgb"))
     truth = json.loads((out / "truth.json").read_text())
-    K = np.array(truth["K"])
-    R = truth["sphere_radius"]
-    circles = []
-    for s in truth["spheres"]:
-        c = np.array(s["center_camera"])
-        uv = rays_to_pixels(c[None], K)[0]
-        circles.append([round(float(uv[0]), 2), round(float(uv[1]), 2),
-                        round(float(K[0, 0] * R / np.sqrt(c @ c - R * R)), 2)])
+    circles = sphere_circles(truth)
     manifest = (out / "ffls.toml").read_text().replace(
         "[images]", f"circles = {json.dumps(circles)}\n\n[images]")
     photos = sorted((out / "images").glob("*.jpg"))

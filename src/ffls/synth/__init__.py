@@ -41,15 +41,15 @@ The scene (metres, stage frame = Mitsuba world: z up, origin = centroid of the s
       ``truth/<name>.exr`` — so Σ_i (∫_cell_i L dΩ) · I_i / E_i approximates it.
 
 Public API: `SynthConfig`, `render_capture`, `light_layout` / `LightLayout`, `read_truth`,
-`resolve_variant`, and the scene facts in `ffls.synth.scene` (`stage_frame`, `intrinsics`,
-`sphere_centers_camera`, `SPHERE_RADIUS`, ...).
+`sphere_circles`, `resolve_variant`, and the scene facts in `ffls.synth.scene`
+(`stage_frame`, `intrinsics`, `sphere_centers_camera`, `SPHERE_RADIUS`, ...).
 """
 
 from ffls.synth.config import ENCODINGS, SynthConfig
 from ffls.synth.layouts import LAYOUT_NAMES, LightLayout, light_layout
 from ffls.synth.render import probe_variant, render_capture, resolve_variant
 from ffls.synth.scene import LIGHT_TYPES
-from ffls.synth.truth import read_truth
+from ffls.synth.truth import read_truth, sphere_circles
 
 __all__ = [
     "ENCODINGS",
@@ -60,6 +60,7 @@ __all__ = [
     "light_layout",
     "probe_variant",
     "read_truth",
+    "sphere_circles",
     "render_capture",
     "resolve_variant",
 ]

@@ -104,6 +104,24 @@ def truth_dict(config: SynthConfig, variant: str, lights: Sequence[scene.Light],
     }
 
 
+def sphere_circles(truth: dict[str, Any], decimals: int = 2) -> list[list[float]]:
+    """The spheres' image circles ``[u, v, r]`` in pixels, as ``[spheres] circles`` hints.
+
+    (u, v) is the projected centre; r = fx · R / √(|c|² − R²), the silhouette's radius for a
+    sphere of radius R at camera position c (exact on the optical axis; off axis the silhouette
+    is a slightly larger ellipse, which the hint's tolerance covers).
+    """
+    K = np.asarray(truth["K"], dtype=np.float64)
+    R = float(truth["sphere_radius"])
+    circles = []
+    for s in truth["spheres"]:
+        c = np.asarray(s["center_camera"], dtype=np.float64)
+        u, v = cv.rays_to_pixels(c[None], K)[0]
+        r = K[0, 0] * R / np.sqrt(c @ c - R * R)
+        circles.append([round(float(x), decimals) for x in (u, v, r)])
+    return circles
+
+
 def read_truth(folder: str | os.PathLike[str]) -> dict[str, Any]:
     """Read ``truth.json`` from a capture folder (or the file itself).
 
