@@ -11,15 +11,17 @@ map's integral over the domain (energy is conserved).
 
 The assignment is kept separate from the integration (`assign_texels` → `integrate`).
 
-Beyond the paper: ``method="linear"`` replaces the box filter by linear interpolation on the
-sphere (`linear_weights`).  The light directions are triangulated (their convex hull is the
-spherical Delaunay triangulation), and a texel in the triangle of lights a, b, c is shared among
-them by the barycentric coordinates λ solving λ_a a + λ_b b + λ_c c ∝ d — vector base amplitude
-panning (Pulkki, "Virtual sound source positioning using vector base amplitude panning", J. Audio
-Eng. Soc. 45(6), 1997), the standard way to interpolate between directions.  A small bright source
-between three photos then lights all three in proportion, so its shadows blend instead of jumping
-to the nearest photo's; the weights still sum to the map's integral, and a texel exactly at a
-light's direction still goes to that photo alone.
+Beyond the paper: its section 8 names the box filter over each Voronoi cell as the thing to
+improve ("Gaussian filters might produce better results"); ``method="linear"`` replaces it by
+linear interpolation on the sphere (`linear_weights`), a smooth filter whose support adapts to
+the local spacing of the lights.  The light directions are triangulated (their convex hull is
+the spherical Delaunay triangulation), and a texel in the triangle of lights a, b, c is shared
+among them by the barycentric coordinates λ solving λ_a a + λ_b b + λ_c c ∝ d — vector base
+amplitude panning (Pulkki, "Virtual sound source positioning using vector base amplitude
+panning", J. Audio Eng. Soc. 45(6), 1997), the standard way to interpolate between directions.
+A small bright source between three photos then lights all three in proportion, so its shadows
+blend instead of jumping to the nearest photo's; the weights still sum to the map's integral,
+and a texel exactly at a light's direction still goes to that photo alone.
 """
 
 from __future__ import annotations
