@@ -12,6 +12,7 @@ from ffls import envmap as em
 from ffls import field as fl
 from ffls import float16_product as fp
 from ffls import relight as rl
+from ffls import weights as wt
 from ffls.capture import load_capture
 from ffls.cli.main import main
 from ffls.io import read_exr, read_image, write_pfm
@@ -276,6 +277,16 @@ def test_disc_figures_are_oriented_as_documented(tmp_path):
     inside = rl._disc_grid(96)[0]
     # the resampled map is piecewise constant: about one colour per cell
     assert len(np.unique(res[inside].round(6), axis=0)) <= 50
+    # with the linear filter, the triangles: white on the arc midway between two neighbours
+    paths = rl.write_figures(tmp_path / "g", env, dirs, size=256, method="linear")
+    assert paths[-1].name == "fig8_triangles.png"
+    img = read_image(paths[-1]).pixels
+    tri = wt.triangulate(dirs)
+    i, j = next((a, b) for a, b in tri.simplices[:, :2] if max(a, b) < len(dirs))
+    mid = cv.normalize(dirs[i] + dirs[j])
+    u, v = cv.direction_to_disc(mid[None])[0]
+    col, row = int((u + 1) / 2 * 256), int((1 - v) / 2 * 256)
+    assert np.all(img[row, col] == 255)
 
 
 # ---------------------------------------------------------------------------------------------

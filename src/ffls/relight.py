@@ -425,6 +425,34 @@ def voronoi_disc(env: EnvMap, light_directions: ArrayLike, size: int = 512,
     return img
 
 
+def triangulation_disc(env: EnvMap, light_directions: ArrayLike, size: int = 512,
+                       exposure_ev: float | None = None) -> NDArray[np.uint8]:
+    """(size, size, 3) uint8 — the disc with the triangles of the linear filter overlaid: a
+    direction inside a triangle is shared among its three photos (`ffls.weights.triangulate`).
+
+    Edges are great-circle arcs between two lights (edges to the helper directions below the
+    horizon are left out: there the share goes to the triangle's real lights)."""
+    from ffls.weights import triangulate
+
+    base = hemisphere_disc(env, size)
+    ev = auto_exposure_ev(base) if exposure_ev is None else exposure_ev
+    img = to_display(base, ev, "filmic")
+    tri = triangulate(light_directions)
+    edges = np.sort(np.concatenate([tri.simplices[:, [0, 1]], tri.simplices[:, [1, 2]],
+                                    tri.simplices[:, [2, 0]]]), axis=1)
+    edges = np.unique(edges[np.all(edges < tri.n_lights, axis=1)], axis=0)
+    a, b = tri.points[edges[:, 0]], tri.points[edges[:, 1]]
+    t = np.linspace(0.0, 1.0, max(size // 4, 16) | 1)[:, None, None]  # odd: t = ½ is drawn
+    arcs = cv.normalize(a[None] * (1 - t) + b[None] * t).reshape(-1, 3)  # on the great circle
+    arcs = arcs[arcs[:, 2] >= 0]
+    ab = cv.direction_to_disc(arcs)
+    cols = np.clip(((ab[:, 0] + 1) / 2 * size).astype(int), 0, size - 1)
+    rows = np.clip(((1 - ab[:, 1]) / 2 * size).astype(int), 0, size - 1)
+    img[rows, cols] = (255, 255, 255)
+    _draw_dots(img, light_directions, (255, 40, 40), max(size / 200, 1.5))
+    return img
+
+
 def resampled_disc(env: EnvMap, light_directions: ArrayLike, size: int = 512,
                    domain: str = "upper") -> NDArray[np.float32]:
     """(size, size, 3) float32 — the resampled light map on the disc: every Voronoi cell filled
@@ -442,8 +470,9 @@ def resampled_disc(env: EnvMap, light_directions: ArrayLike, size: int = 512,
 
 
 def write_figures(folder: str | os.PathLike[str], env: EnvMap, light_directions: ArrayLike,
-                  size: int = 512, domain: str = "upper") -> list[Path]:
-    """Write figures 6–8 as PNGs into `folder`; the same exposure is used for all three."""
+                  size: int = 512, domain: str = "upper", method: str = "voronoi") -> list[Path]:
+    """Write figures 6–8 as PNGs into `folder`, with one exposure for all; with the linear
+    filter (`method="linear"`) also ``fig8_triangles.png`` (`triangulation_disc`)."""
     from ffls import io
 
     out = Path(folder)
@@ -454,4 +483,7 @@ def write_figures(folder: str | os.PathLike[str], env: EnvMap, light_directions:
     io.write_png(paths[1], voronoi_disc(env, light_directions, size, ev))
     io.write_png(paths[2], to_display(resampled_disc(env, light_directions, size, domain), ev,
                                       "filmic"))
+    if method == "linear":
+        paths.append(out / "fig8_triangles.png")
+        io.write_png(paths[3], triangulation_disc(env, light_directions, size, ev))
     return paths

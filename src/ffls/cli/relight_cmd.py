@@ -159,7 +159,7 @@ def _run(args: argparse.Namespace) -> int:
             folder = Path(args.figures)
             if len(envs) > 1:
                 folder = folder / out.stem
-            rl.write_figures(folder, env, lights.directions, domain=domain)
+            rl.write_figures(folder, env, lights.directions, domain=domain, method=args.filter)
         if not args.quiet:
             print(f"ffls relight: wrote {out}")
     return 0
