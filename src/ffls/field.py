@@ -6,7 +6,8 @@ of the N photos' P pixels (paper section 6: a linear combination of basis images
 reading every byte once, so relighting runs at memory bandwidth (``benchmarks/speed.py``).
 
 The field is cached per capture in ``capture.cache_dir / "field"``: float32 when it fits in
-memory (loaded into RAM), otherwise float16 memory-mapped from disk and cast blockwise.
+memory (loaded into RAM), otherwise float16 memory-mapped from disk and decoded inside the
+product (`ffls.float16_product`).
 
 Float16 encoding: ``data[c, i] = float16(radiance / scales[i] + FLOAT16_OFFSET)``.  The per-photo
 scale is a power of two (exact in binary floating point) putting the photo's maximum at ≤ 2¹⁵, so
