@@ -278,23 +278,16 @@ def shoot(camera: Any, images_dir: str | os.PathLike[str], count: int | None = N
     list of Path — the photos taken (also when interrupted: KeyboardInterrupt propagates after
     the last complete photo, with the list in ``exc.photos``).
     """
-    taken: list[Path] = []
     start = clock()
-    try:
-        while count is None or len(taken) < count:
-            due = start + len(taken) * interval
-            wait = due - clock()
-            if wait > 0:
-                sleep(wait)
-            data, suffix = camera.capture()
-            path = store_photo(images_dir, data, suffix)
-            taken.append(path)
-            if on_photo is not None:
-                on_photo(path, len(taken))
-    except KeyboardInterrupt as exc:
-        exc.photos = taken  # type: ignore[attr-defined]
-        raise
-    return taken
+
+    def next_photo(done: int) -> Path:
+        wait = start + done * interval - clock()
+        if wait > 0:
+            sleep(wait)
+        data, suffix = camera.capture()
+        return store_photo(images_dir, data, suffix)
+
+    return _collect(next_photo, count, on_photo)
 
 
 def watch(watcher: FolderWatcher, images_dir: str | os.PathLike[str], count: int | None = None,
@@ -311,16 +304,26 @@ def watch(watcher: FolderWatcher, images_dir: str | os.PathLike[str], count: int
     target = Path(images_dir)
     target.mkdir(parents=True, exist_ok=True)
     same = watcher.folder.resolve() == target.resolve()
+
+    def next_photo(done: int) -> Path | None:
+        src = watcher.wait(timeout)
+        if src is None or same:
+            return src
+        return store_photo(target, src.read_bytes(), src.suffix)
+
+    return _collect(next_photo, count, on_photo)
+
+
+def _collect(next_photo: Callable[[int], Path | None], count: int | None,
+             on_photo: PhotoCallback | None) -> list[Path]:
+    """Photos from `next_photo(done)` until `count` or a None; Ctrl-C keeps what was taken
+    (the KeyboardInterrupt carries them as ``.photos``)."""
     taken: list[Path] = []
     try:
         while count is None or len(taken) < count:
-            src = watcher.wait(timeout)
-            if src is None:
+            path = next_photo(len(taken))
+            if path is None:
                 break
-            if same:
-                path = src
-            else:
-                path = store_photo(target, src.read_bytes(), src.suffix)
             taken.append(path)
             if on_photo is not None:
                 on_photo(path, len(taken))
