@@ -21,6 +21,9 @@ Figures (relative RMSE ``‖a − b‖₂ / ‖b‖₂`` over RGB):
 With the true lights (``truth.json``) and with the lights ``ffls lights`` estimates from the
 spheres; the automatic matte, and (for reference) the perfect matte (the truth silhouette).
 
+``--hard-light carve`` rows relight the map's small bright source (the sunset's sun) by shadow
+carving (`ffls.composite.hardlight`); a map without one (the room) composites as with ``off``.
+
 Run: ``.venv/bin/python benchmarks/composite.py`` (renders cached in ``--out``).
 """
 
@@ -111,6 +114,12 @@ def main(argv: list[str] | None = None) -> int:
                     default=["none", "spheres"],
                     help="local masks: none, or the spheres left out of the difference "
                          "(ffls composite --mask-spheres)")
+    ap.add_argument("--mattes", nargs="+", choices=("auto", "perfect"),
+                    default=["auto", "perfect"],
+                    help="the automatic matte, and/or the truth silhouette for reference")
+    ap.add_argument("--hard-light", nargs="+", choices=("off", "carve"), default=["off", "carve"],
+                    help="ffls composite --hard-light: off, or the map's small bright source "
+                         "relit by shadow carving (ffls.composite.hardlight)")
     ap.add_argument("--no-estimated", action="store_true", help="skip ffls lights")
     args = ap.parse_args(argv)
 
@@ -151,9 +160,9 @@ def main(argv: list[str] | None = None) -> int:
           f"spp {args.spp}, target spp {args.target_spp}, table albedo {args.floor_albedo}, "
           f"surface lights {args.surface_lights}, "
           "directional lights, interreflections, box filter")
-    print("| scene | lights | filter | matte | local mask | relight | composite | ratio "
-          "| changed (px) | matte boundary ≤ 1 px |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("| scene | lights | filter | hard light | matte | local mask | relight | composite "
+          "| ratio | changed (px) | matte boundary ≤ 1 px | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for t in args.targets:
         folder = obj_dir / "target" / t
         bg, want = read_exr(folder / "background.exr"), read_exr(folder / "truth.exr")
@@ -165,24 +174,32 @@ def main(argv: list[str] | None = None) -> int:
                 relit = relight_capture(obj, load_lights(obj, olights), env,
                                         method=filt).images[0]
                 relight_err = rel_rmse(relit, stage_truth)
-                for (matte_name, matte), mask in itertools.product(
-                        (("auto", None), ("perfect", silhouette)), args.masks):
+                mattes = [m for m in (("auto", None), ("perfect", silhouette))
+                           if m[0] in args.mattes]
+                for hard, (matte_name, matte), mask in itertools.product(
+                        args.hard_light, mattes, args.masks):
+                    t1 = time.perf_counter()
                     try:
                         res = composite_captures(obj, surf, bg, env, olights, slights,
                                                  matte=matte, method=filt,
-                                                 mask_spheres=mask == "spheres")
+                                                 mask_spheres=mask == "spheres",
+                                                 hard_light=hard)
                     except FflsError as exc:
-                        print(f"| {t} | {name} | {filt} | {matte_name} | {mask} | "
+                        print(f"| {t} | {name} | {filt} | {hard} | {matte_name} | {mask} | "
                               f"{100 * relight_err:.2f} % | refused: {exc} |", flush=True)
                         continue
+                    took = time.perf_counter() - t1
                     err = rel_rmse(res.image, want)
                     ch = rel_rmse(res.image[changed], want[changed])
                     bnd = (f"{100 * boundary_fraction(res.matte > 0.5, silhouette > 0.5):.1f} %"
                            if matte is None else "—")
-                    print(f"| {t} | {name} | {filt} | {matte_name} | {mask} "
+                    if hard != "off" and res.hard_light is None:
+                        hard = "carve (no hard light)"
+                    print(f"| {t} | {name} | {filt} | {hard} | {matte_name} | {mask} "
                           f"| {100 * relight_err:.2f} % "
                           f"| {100 * err:.2f} % | {err / relight_err:.2f}× "
-                          f"| {100 * ch:.2f} % ({int(changed.sum())}) | {bnd} |", flush=True)
+                          f"| {100 * ch:.2f} % ({int(changed.sum())}) | {bnd} | {took:.0f} |",
+                          flush=True)
     print(f"total {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 

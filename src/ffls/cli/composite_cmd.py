@@ -61,6 +61,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--filter", choices=("voronoi", "linear"), default="voronoi",
                    help="how the map is shared among the photos (as ffls relight) "
                         "(default: voronoi)")
+    p.add_argument("--hard-light", choices=("off", "carve"), default="off",
+                   help="carve: a small bright source of the map (a sun smaller than one "
+                        "capture cell) is split off and its cast shadow on the table placed "
+                        "by shadow carving between the captured directions "
+                        "(ffls.composite.hardlight) (default: off)")
     p.add_argument("--no-cache", action="store_true",
                    help="build the reflectance fields in memory, without the captures' cache")
     common.add_map_options(p)
@@ -99,7 +104,7 @@ def _run(args: argparse.Namespace) -> int:
             response=args.response, domain="full" if args.full_sphere else "upper",
             use_irradiance=not args.no_irradiance, method=args.filter,
             cache=not args.no_cache, jobs=common.jobs(args), mask_spheres=args.mask_spheres,
-            progress=common.progress(args, "field"))
+            progress=common.progress(args, "field"), hard_light=args.hard_light)
     for w in caught:
         common.warn(args, str(w.message))
     write_image(out, res.image)

@@ -8,7 +8,9 @@ matte the relit object, outside it ``background + (object − surface)``, so the
 and the light it bounces land on the background.
 
 Modules: `ffls.composite.matte` (the matte from the two captures' photos),
-`ffls.composite.differential` (the composite), `ffls.composite.align` (the checks that the two
+`ffls.composite.differential` (the composite), `ffls.composite.hardlight` (a small bright
+source's cast shadow placed between the captured directions by shadow carving,
+``--hard-light carve``), `ffls.composite.align` (the checks that the two
 captures and the background belong together) and `ffls.composite.pipeline` (all of it for two
 capture folders, as ``ffls composite`` runs it).
 """

@@ -38,6 +38,7 @@ class CompositeResult:
     matte : (H, W) float32 — the α used.
     matte_result : MatteResult or None — the automatic matte's details (None when given).
     irradiance : bool — whether the weights were divided by each photo's irradiance.
+    hard_light : HardLightTerms or None — the hard light's terms (``hard_light="carve"``).
     """
 
     image: NDArray[np.float32]
@@ -46,6 +47,7 @@ class CompositeResult:
     matte: NDArray[np.float32]
     matte_result: MatteResult | None
     irradiance: bool
+    hard_light: object = None
 
 
 def photo_size(capture) -> tuple[int, int]:
@@ -104,7 +106,7 @@ def composite_captures(object_capture, surface_capture, background: NDArray | st
                        dtype: str = "auto", cache: bool = True, jobs: int = 1,
                        progress: ProgressCallback | None = None,
                        surface_weights: str = "matched",
-                       mask_spheres: bool = False) -> CompositeResult:
+                       mask_spheres: bool = False, hard_light: str = "off") -> CompositeResult:
     """Composite the object of `object_capture` into `background` (module docstring).
 
     Parameters
@@ -185,6 +187,14 @@ def composite_captures(object_capture, surface_capture, background: NDArray | st
         alpha = result.alpha
     else:
         alpha = given_matte
+    terms = None
+    if hard_light == "carve":
+        terms = _hard_light(envmap, ofield, olights, sfield, slights, irr, alpha, odata,
+                            object_capture, size, domain)
+        if terms is not None:
+            envmap = terms.light.rest
+    elif hard_light != "off":
+        raise ValueError(f"hard_light must be 'off' or 'carve', got {hard_light!r}")
     ores = relight_capture(object_capture, olights, envmap, None, domain, irr, field=ofield,
                            method=method)
     obj = ores.images[0]
@@ -195,8 +205,35 @@ def composite_captures(object_capture, surface_capture, background: NDArray | st
         surf = relight_matched(ores.weights[0], ofield, olights, sfield, slights, irr)
     else:
         raise ValueError(f"surface_weights must be 'matched' or 'own', got {surface_weights!r}")
+    if terms is not None:
+        obj = obj + terms.relit_object
+        surf = surf + terms.relit_surface
     image = differential_composite(background, obj, surf, alpha, mask)
-    return CompositeResult(image, obj, surf, alpha, result, irr)
+    return CompositeResult(image, obj, surf, alpha, result, irr, terms)
+
+
+def _hard_light(envmap, ofield, olights, sfield, slights, irr, alpha, odata, capture, size,
+                domain):
+    """`ffls.composite.hardlight.hard_light_terms` for two captures (None: no hard light)."""
+    from ffls.composite import hardlight
+    from ffls.composite.matte import surface_prediction_weights
+
+    if odata.stage is None or not odata.spheres:
+        raise FflsError("--hard-light carve needs the stage frame and the spheres (their "
+                        "radius puts the table at z = −R) in the object capture's lights file",
+                        odata.source)
+    radius = float(np.median([s.radius for s in odata.spheres]))
+    plane = hardlight.table_plane(capture.camera.K, odata.stage, size, -radius,
+                                  getattr(capture.camera, "distortion", None))
+    p = surface_prediction_weights(olights.directions, slights.directions,
+                                   olights.irradiance if irr else None,
+                                   slights.irradiance if irr else None)
+    ws = np.zeros((len(olights.images), sfield.n_images))
+    ws[:, sfield.index_of(slights.images)] = p
+    circles = sphere_circles(odata, capture.camera.K)
+    return hardlight.hard_light_terms(
+        envmap, ofield, ofield.index_of(olights.images), olights.directions, sfield, ws,
+        olights.irradiance if irr else None, alpha, plane, circles or None, domain)
 
 
 def relight_matched(object_weights: NDArray, object_field, object_lights, surface_field,
