@@ -307,7 +307,8 @@ def lit_masks(ratios: NDArray, known: NDArray[np.bool_], lit_ratio: float = DEFA
 
 def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray[np.bool_],
                voxel: float | None = None, max_height: float | None = None,
-               min_elevation_deg: float = 3.0) -> Hull:
+               min_elevation_deg: float = 3.0, tolerance_deg: float = 0.0,
+               votes: int = 1) -> Hull:
     """The object as the points in the camera's matte cone that shade no lit table pixel.
 
     Parameters
@@ -321,6 +322,10 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
         pixel spacing, so the hull resolves what the photos do).
     max_height : highest point considered above the table (default: ¾ of the camera's height
         above it).
+    tolerance_deg : the lights' direction error: a light carves a point only where its
+        shadow would stay on lit table pixels if the light were that much off (`_survivors`).
+    votes : lights that must agree before a point is carved (1: any; more resists a few
+        lights with gross direction errors).
 
     Returns
     -------
@@ -347,6 +352,11 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
     hi = ends.max(axis=0)
     lo[2], hi[2] = plane.z, plane.z + max_height
 
+    depth = None
+    if tolerance_deg > 0:
+        from scipy import ndimage
+
+        depth = np.stack([ndimage.distance_transform_edt(m) for m in lit]).astype(np.float32)
     shape = np.maximum(np.ceil((hi - lo) / voxel).astype(np.int64), 1)
     origin = lo + voxel / 2
     occ = np.zeros(tuple(shape), dtype=bool)
@@ -356,29 +366,45 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
     for x0 in range(0, int(shape[0]), max(1, (1 << 19) // max(nyz, 1))):
         xs = np.arange(x0, min(int(shape[0]), x0 + max(1, (1 << 19) // max(nyz, 1))))
         grid = np.concatenate([np.repeat(xs, nyz)[:, None], np.tile(yz, (len(xs), 1))], axis=1)
-        alive = _survivors(plane, grid, origin, voxel, inside, d, lit)
+        alive = _survivors(plane, grid, origin, voxel, inside, d, lit, depth,
+                           np.radians(tolerance_deg), votes)
         occ[alive[:, 0], alive[:, 1], alive[:, 2]] = True
     return Hull(occ, origin, float(voxel))
 
 
 def _survivors(plane: Plane, grid: NDArray[np.int64], origin: NDArray, step: float,
                cone: NDArray[np.bool_], directions: NDArray, lit: NDArray[np.bool_],
+               depth: NDArray | None = None, tolerance_rad: float = 0.0, votes: int = 1,
                chunk: int = 1 << 18) -> NDArray[np.int64]:
-    """The voxels (M, 3) of `grid` inside the camera `cone` whose shadow under no light lands
-    on a `lit` pixel."""
+    """The voxels (M, 3) of `grid` inside the camera `cone` whose shadow lands on a `lit`
+    pixel under fewer than `votes` lights.
+
+    With `tolerance_rad` > 0 a light carves only where its shadow point lies deeper inside
+    the lit region (`depth`, pixels to the nearest unlit one) than a direction error of that
+    size moves it: ``h · δ / sin² e`` on the table for a point h above it and a light e up.
+    """
     keep = []
+    gsd = max(_ground_sample_distance(plane), 1e-12)
     for s0 in range(0, len(grid), chunk):
         gi = grid[s0:s0 + chunk]
         p = origin + gi * step
         alive = np.flatnonzero(sample_nearest(cone, plane.to_pixels(p), 0.0).astype(bool)
                                & (p[:, 2] >= plane.z))
+        count = np.zeros(len(alive), dtype=np.int64)
         for i in range(len(directions)):
             if not alive.size:
                 break
             q = p[alive]
-            g = q - ((q[:, 2] - plane.z) / directions[i, 2])[:, None] * directions[i][None]
-            hit = sample_floor(lit[i], plane.to_pixels(g))
-            alive = alive[~hit]
+            h = q[:, 2] - plane.z
+            g = q - (h / directions[i, 2])[:, None] * directions[i][None]
+            uv = plane.to_pixels(g)
+            hit = sample_floor(lit[i], uv)
+            if tolerance_rad > 0 and depth is not None:
+                need = h * tolerance_rad / directions[i, 2] ** 2 / gsd
+                hit &= sample_nearest(depth[i], uv, 0.0) > need
+            count += hit
+            out = count >= votes
+            alive, count = alive[~out], count[~out]
         keep.append(gi[alive])
     return np.concatenate(keep) if keep else np.zeros((0, 3), dtype=np.int64)
 
@@ -678,6 +704,7 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
                      voxel: float | None = None, lit_ratio: float = DEFAULT_LIT_RATIO,
                      radiance_ratio: float = DEFAULT_RADIANCE_RATIO,
                      samples: int = 32, smooth_px: float = 1.0, antialias: bool = True,
+                     tolerance_deg: float = 0.0, votes: int = 1,
                      chunk: int = 16) -> HardLightTerms | None:
     """Split off `env`'s hard light and relight it by shadow carving (module docstring).
 
@@ -732,7 +759,7 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
     rs = np.where(known, o_sum / np.maximum(s_sum, 1e-12), 1.0)
     lit = lit_masks(rs, known, lit_ratio, erode_px=0)
     shade = shade_masks(rs, known, lit_ratio)
-    hull = carve_hull(plane, matte, dirs, lit, voxel)
+    hull = carve_hull(plane, matte, dirs, lit, voxel, tolerance_deg=tolerance_deg, votes=votes)
 
     # Every source as a disc of `samples` directions, each with its own triangle.
     sd, se = source_samples(light, samples)

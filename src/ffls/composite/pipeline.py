@@ -233,7 +233,24 @@ def _hard_light(envmap, ofield, olights, sfield, slights, irr, alpha, odata, cap
     circles = sphere_circles(odata, capture.camera.K)
     return hardlight.hard_light_terms(
         envmap, ofield, ofield.index_of(olights.images), olights.directions, sfield, ws,
-        olights.irradiance if irr else None, alpha, plane, circles or None, domain)
+        olights.irradiance if irr else None, alpha, plane, circles or None, domain,
+        tolerance_deg=direction_tolerance_deg(odata))
+
+
+def direction_tolerance_deg(lights_data) -> float:
+    """How far the lights file's directions may be off, degrees: the median over its accepted
+    photos of the median ``disagreement_deg`` of their spheres (``ffls lights`` records how far
+    each sphere's direction is from the joint one); 0 for a file that records none (exact
+    lights: a gantry's, or a synthetic capture's truth)."""
+    per = []
+    for e in lights_data.entries:
+        if not e.ok:
+            continue
+        d = [float(p["disagreement_deg"]) for p in e.per_sphere
+             if p.get("used", True) and p.get("disagreement_deg") is not None]
+        if d:
+            per.append(float(np.median(d)))
+    return float(np.median(per)) if per else 0.0
 
 
 def relight_matched(object_weights: NDArray, object_field, object_lights, surface_field,
