@@ -196,6 +196,56 @@ def test_carved_hull_casts_the_shadow_between_captured_directions(scene):
     assert err_box > 3 * err, (err_box, err)
 
 
+def _sun_shadow_iou(dirs_carve, tolerance_deg, votes=1):
+    """IoU of the hull's shadow under the sun with the box's, the photos taken under the true
+    `scene` lights but carved with `dirs_carve`."""
+    dirs = fibonacci_hemisphere(100, 0.08)
+    plane = hl.table_plane(cv.intrinsic_matrix(FX, FX, (W - 1) / 2, (H - 1) / 2), stage_frame(),
+                           (W, H), TABLE_Z)
+    photos = np.stack([render(True, d) for d in dirs]).sum(-1)
+    table = np.stack([render(False, d) for d in dirs]).sum(-1)
+    matte = silhouette().astype(np.float32)
+    known = hl.table_mask(plane, matte, None)[None] & (table > 0)
+    ratio = np.where(known, photos / np.maximum(table, 1e-12), 1.0)
+    hull = hl.carve_hull(plane, matte, dirs_carve, hl.lit_masks(ratio, known),
+                         tolerance_deg=tolerance_deg, votes=votes)
+    hit, _ = hl.first_hits(hull, plane.points.reshape(-1, 3), SUN)
+    on_table = hl.table_mask(plane, matte, None, 0)
+    got = hit.reshape(H, W) & on_table
+    want = (render(True, SUN)[..., 0] == 0) & on_table
+    return (got & want).sum() / (got | want).sum()
+
+
+def test_carving_tolerates_the_lights_direction_error():
+    """Lights 2° off (estimated ones: median 1°, a few 6°) carve the hull thin; the tolerance
+    keeps it (measured IoU 0.93 exact, 0.69 2° off, 0.91 2° off with the tolerance)."""
+    dirs = fibonacci_hemisphere(100, 0.08)
+    rng = np.random.default_rng(7)
+    kick = rng.normal(size=dirs.shape)
+    kick -= (kick * dirs).sum(1, keepdims=True) * dirs  # tangent: a pure direction error
+    off = cv.normalize(dirs + np.radians(2.0) * cv.normalize(kick))
+    exact = _sun_shadow_iou(dirs, 0.0)
+    naive = _sun_shadow_iou(off, 0.0)
+    tolerant = _sun_shadow_iou(off, 2.0)
+    assert naive < exact - 0.15, (naive, exact)
+    assert tolerant > naive + 0.15, (tolerant, naive)
+    assert tolerant > 0.85, tolerant
+
+
+def test_tolerance_is_the_lights_files_sphere_disagreement():
+    from ffls.composite.pipeline import direction_tolerance_deg
+    from ffls.lights.lightsfile import LightEntry, LightsData
+
+    def entry(*dis):
+        return LightEntry("a.exr", direction=np.array([0, 0, 1.0]), per_sphere=[
+            {"sphere": i, "used": True, "disagreement_deg": d} for i, d in enumerate(dis)])
+
+    data = LightsData(stage=None, entries=[entry(0.2, 0.4, 0.9), entry(1.0, 2.0),
+                                           entry(0.1, 0.3, 0.5)])
+    assert direction_tolerance_deg(data) == pytest.approx(0.4)  # median of 0.4, 1.5, 0.3
+    assert direction_tolerance_deg(LightsData(stage=None, entries=[LightEntry("a.exr")])) == 0.0
+
+
 def test_composite_with_carving_puts_the_sun_shadow_in_place(scene):
     want, bg = scene["truth"], scene["bg"]
     changed = np.abs(want.sum(-1) - bg.sum(-1)) > 0.05 * np.maximum(bg.sum(-1), 1e-12)
