@@ -200,3 +200,65 @@ def test_manifest_spheres_count_coplanar_neutral(tmp_path):
     toml.write_text(text)
     spec = load_capture(tmp_path).spheres
     assert (spec.count, spec.coplanar, spec.neutral) == (None, True, True)
+
+
+def test_a_sphere_the_object_shadows_now_and_then_is_kept():
+    # A real sphere standing in front of the object is shadowed by it in the back-lit photos
+    # (four of twelve in the generalisation grid); the photo's own check drops it there, so the
+    # screening must keep it — while a part shadowed in most photos (the decoy test) goes.
+    sc = Scene(width=240, height=180)
+    front = np.array([sc.spread, sc.spread, 0.0])  # stage frame: +x towards the camera
+    lights, shadowed = [], []
+    for light in spread_lights(12):
+        d = np.asarray(light["direction"], float)
+        d = d / np.linalg.norm(d)
+        block = d[0] < -0.25  # lit from behind the object, as seen from that sphere
+        if block:
+            caster = front + 0.07 * d  # an invisible part of the object, towards the light
+            light = dict(light, shadow_casters=[(caster, 0.02)])
+        lights.append(light)
+        shadowed.append(block)
+    assert 3 <= sum(shadowed) <= 6, sum(shadowed)
+    photos = [render(sc, light, ss=2) for light in lights]
+    acc = TopK(1)
+    for im in photos:
+        acc.add(luminance(im))
+    detected = detect_spheres(acc.result(), sc.radius, sc.K)
+    assert len(detected.spheres) == 4
+    pairs = [(im, np.zeros(im.shape[:2], dtype=bool)) for im in photos]
+    screened = screen_spheres(detected, pairs, FAST)
+    rec = _candidate(screened, sc, tuple(front))
+    assert rec["sphere"] is not None and rec["reason"] is None, rec
+    bad, n = rec["inconsistent_photos"]
+    assert 1 <= bad <= sum(shadowed) and n >= 8, rec["inconsistent_photos"]
+    assert len(screened.spheres) == 4
+
+
+def test_the_read_pixels_cover_a_sphere_moved_by_a_pixel():
+    # The calibration moves centres after the photos were read: the lattice of a thinned
+    # sphere is anchored to the image, and the read set has a margin, so every pixel the moved
+    # sphere needs was read (an unread one would be taken for a black pixel).
+    from ffls.conventions import stage_frame_from_spheres
+    from ffls.lights.spheres import SpheresResult, sphere_pixels, sphere_read_pixels
+
+    K = np.array([[7000.0, 0, 1999.5], [0, 7000.0, 1499.5], [0, 0, 1]])
+    for radius in (0.06, 0.01):  # thinned (one ray per pixel) and full
+        c = np.array([0.1, -0.05, 1.8])
+        rows, cols = sphere_read_pixels(c, radius, K, None, (3000, 4000), grow_px=2.0)
+        have = set(zip(rows.tolist(), cols.tolist(), strict=True))
+        base = sphere_pixels(c, radius, K, None, (3000, 4000))
+        for shift_px in ([0.7, 0.0], [-0.4, 0.9], [1.5, -1.2]):
+            moved = c + np.array([shift_px[0], shift_px[1], 0.0]) * c[2] / K[0, 0]
+            sp = sphere_pixels(moved, radius, K, None, (3000, 4000))
+            need = set(zip(sp.rows.tolist(), sp.cols.tolist(), strict=True))
+            assert need <= have, len(need - have)
+            assert abs(len(sp) - len(base)) < 0.05 * len(base)
+    centers = np.array([[0.1, -0.05, 1.8], [-0.1, -0.05, 1.8], [0.0, 0.1, 1.7]])
+    spheres = SpheresResult([Sphere(x, 0.06, (0, 0, 1), 0.1, 10) for x in centers],
+                            stage_frame_from_spheres(centers), (3000, 4000), K, np.zeros(5))
+    rows, cols = spheres.read_pixels()
+    each = [sphere_read_pixels(x, 0.06, K, None, (3000, 4000)) for x in centers]
+    assert np.array_equal(rows, np.concatenate([r for r, _ in each]))
+    assert np.array_equal(cols, np.concatenate([q for _, q in each]))
+    # Thinned to at most the fits' 1000 pixels a sphere (a whole stride), plus the margin.
+    assert all(700 <= len(r) <= 1200 for r, _ in each), [len(r) for r, _ in each]

@@ -146,7 +146,7 @@ def load_radiance_pixels(
 
     What the light fits read of a photo is each sphere's pixel set (`SpherePixels`, thinned to
     a few thousand on a large sphere); these are gathered from the decoded file, linearised,
-    saturation-tested and scaled alone, and put back in place in a zeroed full-size image.
+    saturation-tested and scaled alone, and put back in place in a full-size image.
 
     Parameters
     ----------
@@ -192,7 +192,9 @@ def gather_radiance(
 def scatter_pixels(shape: tuple[int, int], rows: NDArray, cols: NDArray,
                    radiance: NDArray[np.float32], saturated: NDArray[np.bool_],
                    exposure_scale: float = 1.0, metadata: dict | None = None) -> LinearImage:
-    """`gather_radiance`'s pixels put back in a zeroed full-size `LinearImage`."""
+    """`gather_radiance`'s pixels put back in a zeroed full-size `LinearImage` (zeroed pages
+    cost nothing until written: a 12-MP image filled with anything else costs more than
+    decoding the photo)."""
     h, w = shape
     rad = np.zeros((h, w, 3), dtype=np.float32)
     sat = np.zeros((h, w), dtype=bool)

@@ -67,10 +67,43 @@ def bounce_factor(
     dA = np.pi * a * b / X.shape[0]
     P = np.einsum("msk,s->mk", sp.points, sp.weights)                # (M, 3)
     N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
-    # Component by component: (M, Q) arrays, no (M, Q, 3) temporaries.
-    vx, vy, vz = (X[None, :, i] - P[:, i, None] for i in range(3))
-    r2 = vx * vx + vy * vy + vz * vz
-    cos_p = np.maximum(vx * N[:, 0, None] + vy * N[:, 1, None] + vz * N[:, 2, None], 0.0)
-    cos_x = np.maximum(-(vx * up[0] + vy * up[1] + vz * up[2]), 0.0)
-    shadow = (cos_p * cos_x / (r2 * r2)).sum(axis=1) * (dA / np.pi)
+    # With v = X − P: ‖v‖² = ‖X‖² − 2 P·X + ‖P‖², N·v = N·X − N·P, −v·up = P·up − X·up — two
+    # (M, 3) × (3, Q) products instead of (M, Q) arrays per component (the light fits call
+    # this a score of times a photo).
+    r2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
+    cos_p = N @ X.T
+    cos_p -= (N * P).sum(axis=1)[:, None]
+    np.maximum(cos_p, 0.0, out=cos_p)
+    cos_x = np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
+    cos_p *= cos_x
+    cos_p /= r2 * r2
+    shadow = cos_p.sum(axis=1) * (dA / np.pi)
     return np.maximum(uniform - shadow, 0.0)
+
+
+class BounceShapes:
+    """`bounce_factor` of each sphere, computed once for lights within `tol_deg` of one another.
+
+    The shadow part moves with the light, but over a fraction of a degree (the single-sphere
+    fit, the joint fit and its second pass of one photo) it moves the bounce by a few 10⁻⁴ of
+    itself, far below the bounce's own model error; the integral is the light fits' largest
+    cost at 12 MP.  One instance per photo: entries are keyed by the `SpherePixels` object.
+    """
+
+    def __init__(self, tol_deg: float = 0.25) -> None:
+        self.cos_tol = float(np.cos(np.radians(tol_deg)))
+        self._entries: dict[int, list[tuple[FloatArray, FloatArray, SpherePixels]]] = {}
+
+    def get(self, sp: SpherePixels, up: NDArray, center: NDArray, radius: float,
+            light: NDArray | None) -> FloatArray:
+        """`bounce_factor(sp, up, center, radius, light)`, reused when already known."""
+        if light is None:
+            return bounce_factor(sp, up)
+        L = normalize(np.asarray(light, dtype=np.float64))
+        known = self._entries.setdefault(id(sp), [])
+        for L0, F, held in known:
+            if held is sp and float(L0 @ L) >= self.cos_tol:
+                return F
+        F = bounce_factor(sp, up, center, radius, L)
+        known.append((L, F, sp))  # the reference keeps `id(sp)` from being reused
+        return F

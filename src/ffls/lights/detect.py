@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -145,9 +146,8 @@ def find_candidates(
 
     Hough circles (OpenCV, gradient and gradient-ALT methods, several accumulator scales) give
     candidates; each is scored by `circle_score`; overlapping candidates keep the best; a disc
-    much less clean than the best is not a sphere, and the rest must agree in size (radii
-    within a factor 2 of the best candidates' median), since the spheres share one radius and
-    stand at similar distances.
+    much less clean than the best is not a sphere, and the rest must agree in size (the
+    largest set of radii within a factor `SIZE_RANGE`), since the spheres share one radius.
 
     Parameters
     ----------
@@ -185,7 +185,11 @@ def find_candidates(
         if found is not None:
             # Best-voted first; a loose accumulator threshold can return thousands.
             cands.extend((factor * (float(c[0]) + 0.5) - 0.5, factor * (float(c[1]) + 0.5) - 0.5,
-                          factor * float(c[2])) for c in found.reshape(-1, 3)[:24])
+                          factor * float(c[2])) for c in found.reshape(-1, 3)[:HOUGH_PER_ATTEMPT])
+    # Hough's accumulator ranks small discs below the clutter of a busy scene (a 5 px sphere
+    # far back on a 24 mm stage); bright compact blobs are a second source of candidates.
+    cands.extend((factor * (u + 0.5) - 0.5, factor * (v + 0.5) - 0.5, factor * r)
+                 for u, v, r in _blob_circles(small, min_radius, max_radius))
     if not cands:
         return []
     unique: list[tuple[float, float, float]] = []
@@ -200,6 +204,44 @@ def find_candidates(
             refined.append(rc)
     scored = [(circle_score(image, c)["score"], c) for c in refined]
     return _screen_discs(scored, min_score)
+
+
+# Candidates kept from each Hough attempt, best-voted first (a loose accumulator threshold
+# returns thousands).
+HOUGH_PER_ATTEMPT = 24
+
+
+def _blob_circles(image: NDArray, min_radius: float, max_radius: float,
+                  levels: Sequence[float] = (0.15, 0.3, 0.5)) -> list[tuple[float, float, float]]:
+    """Circles (u, v, r) of the bright, round, compact blobs of a percentile image.
+
+    In the per-pixel maximum every visible point of a white sphere is lit by some photo, so a
+    sphere is a bright disc; thresholded at a few fractions of the bright level (99.7th
+    percentile), a sphere is a connected component whose area fills the circle of its
+    extent (≥ 0.75) and whose bounding box is square (aspect ≥ 0.75).  Its circle is the
+    centroid and √(area/π); `refine_circle` then fits the outline itself.
+    """
+    import cv2
+
+    img = np.nan_to_num(np.asarray(image, dtype=np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    hi = float(np.percentile(img, 99.7))
+    if not hi > 0:
+        return []
+    out: list[tuple[float, float, float]] = []
+    for level in levels:
+        mask = (img > level * hi).astype(np.uint8)
+        n, _, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        for i in range(1, n):
+            w, h, area = stats[i, cv2.CC_STAT_WIDTH], stats[i, cv2.CC_STAT_HEIGHT], \
+                stats[i, cv2.CC_STAT_AREA]
+            r = float(np.sqrt(area / np.pi))
+            extent = 0.5 * max(w, h)
+            if not min_radius <= r <= max_radius or extent <= 0:
+                continue
+            if min(w, h) / max(w, h) < 0.75 or area / (np.pi * extent * extent) < 0.75:
+                continue
+            out.append((float(cent[i, 0]), float(cent[i, 1]), r))
+    return out
 
 
 def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_score: float
@@ -221,14 +263,24 @@ def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_sc
         reason = None if s >= 0.6 * best else (
             f"a less clean disc than the spheres (score {s:.2f} < 0.6 × the best {best:.2f})")
         out.append((c, s, reason))
-    clean = [c for c, _, r in out if r is None]
-    # The spheres share one radius and stand at similar distances: their image sizes agree.
-    ref = float(np.median([c[2] for c in clean[:4]]))
+    # The spheres share one radius, so their image radii differ only by their distances: the
+    # largest set of clean candidates whose radii span at most `SIZE_RANGE` is taken as the
+    # spheres' (ties: the larger summed score).  Eq. (1) and the plane test judge the rest.
+    clean = [(c[2], s) for c, s, r in out if r is None]
+    best_window = max(((sum(1 for q, _ in clean if a <= q <= SIZE_RANGE * a),
+                        sum(t for q, t in clean if a <= q <= SIZE_RANGE * a), a)
+                       for a, _ in clean))
+    lo = best_window[2]
     for i, (c, s, r) in enumerate(out):
-        if r is None and not 0.5 * ref <= c[2] <= 2.0 * ref:
-            out[i] = (c, s, f"image radius {c[2]:.1f} px is not within a factor 2 of the "
-                            f"spheres' {ref:.1f} px")
+        if r is None and not lo <= c[2] <= SIZE_RANGE * lo:
+            out[i] = (c, s, f"image radius {c[2]:.1f} px is outside the spheres' "
+                            f"{lo:.1f}–{SIZE_RANGE * lo:.1f} px")
     return out
+
+
+# How much the spheres' image radii may differ (their distances from the camera): a 24 mm lens
+# at 0.6 m sees the near spheres of a stage 2.05× the size of the far ones.
+SIZE_RANGE = 3.0
 
 
 def refine_circle(image: NDArray, circle: Sequence[float],
@@ -482,9 +534,12 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
 
 
 # A candidate whose shading does not follow the light the other spheres see in more than this
-# share of the photos where they agree is not a sphere (an object's part is shadowed by the
-# object); a real sphere in front of the object is shadowed by it in a few back-lit photos.
-SHADING_FAIL_SHARE = 0.25
+# share of the photos where they agree (and where that light reaches its visible side) is not a
+# sphere.  A part of the object is shadowed or lit by it in most photos; a real sphere standing
+# in front of the object is shadowed by it in the back-lit ones — four of twelve photos of an
+# even hemisphere in the generalisation grid — and the photo's own check drops it there, so only
+# a candidate that fails more often than it follows is turned away.
+SHADING_FAIL_SHARE = 0.5
 # The evidence of the photos is read from at most this many of them (evenly spread).
 SCREEN_PHOTOS = 12
 # Largest difference of rg-chromaticity (R/(R+G+B), G/(R+G+B)) from the other spheres' under the
@@ -504,6 +559,15 @@ def sphere_chroma(radiance: NDArray, sp, direction: ArrayLike) -> FloatArray | N
     if not total > 0:
         return None
     return mean[:2] / total
+
+
+def light_reaches(pixels: Sequence, direction: ArrayLike, min_lit_pixels: int
+                  ) -> NDArray[np.bool_]:
+    """(K,) whether a light from `direction` (camera frame, unit) lights at least
+    2 × `min_lit_pixels` of each sphere's visible pixels (N·L > 0.1), by geometry alone."""
+    d = np.asarray(direction, dtype=np.float64)
+    return np.array([int(np.count_nonzero(sp.mean_normals @ d > 0.1)) >= 2 * min_lit_pixels
+                     for sp in pixels], dtype=bool)
 
 
 def screen_spheres(
@@ -536,6 +600,7 @@ def screen_spheres(
     SpheresResult — the spheres that pass, candidates updated with the evidence.
     """
     from ffls.lights.model import LightsParams, estimate_light
+    from ffls.lights.robust import residual_thresholds
     from ffls.lights.spheres import footprint_from_name
 
     params = params or LightsParams()
@@ -546,32 +611,51 @@ def screen_spheres(
         pick = np.linspace(0, len(photos) - 1, SCREEN_PHOTOS).round().astype(int)
         photos = [photos[i] for i in sorted(set(pick.tolist()))]
     pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
+    # Before calibration the silhouettes' centres are a pixel off here and there, so a fixed
+    # poor-fit share set on calibrated renders calls sound spheres poor; the fits are first run
+    # with no RMS limit (the disagreement test still drops gross misfits) and judged below by
+    # the residuals of all candidates pooled over these photos.
+    loose = replace(params, max_relative_rms=np.inf)
     used = np.zeros((len(photos), k), dtype=bool)
+    rms = np.full((len(photos), k), np.nan)
+    reached = np.ones((len(photos), k), dtype=bool)
     chroma = np.full((len(photos), k, 2), np.nan)
     valid = np.zeros(len(photos), dtype=bool)
     for j, (rad, sat) in enumerate(photos):
         try:
-            e = estimate_light(rad, sat, spheres, pixels, params)
+            e = estimate_light(rad, sat, spheres, pixels, loose)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             continue
         if not e.per_sphere:
             continue
         valid[j] = True
+        if e.ok:
+            reached[j] = light_reaches(pixels, spheres.stage.directions_to_camera(
+                np.asarray(e.direction, dtype=np.float64)), params.min_lit_pixels)
         for row in e.per_sphere:
             i = int(row["sphere"])
             used[j, i] = bool(row["used"]) and e.ok
+            if row.get("relative_rms") is not None:
+                rms[j, i] = float(row["relative_rms"])
             d = row.get("direction")
             if d is not None and row["used"]:
                 c = sphere_chroma(rad, pixels[i],
                                   spheres.stage.directions_to_camera(np.asarray(d)))
                 if c is not None:
                     chroma[j, i] = c
+    # One threshold for all candidates (median + k·MAD of the pooled residuals,
+    # `ffls.lights.robust.residual_thresholds`): a decoy's own bad fits cannot raise its limit.
+    pooled = residual_thresholds(rms.reshape(-1, 1), params)[0]
+    limit = params.max_relative_rms if pooled is None else pooled
+    used &= ~(rms > limit)
     reasons: dict[int, str] = {}
     by_sphere = {r["sphere"]: r for r in spheres.candidates if r.get("sphere") is not None}
     for i in range(k):
         others = np.delete(used, i, axis=1)
         # Photos where the others agree on one light: at least two of them, or all when fewer.
         agree = valid & (others.sum(axis=1) >= min(2, k - 1))
+        # A light behind the candidate (as the others see it) says nothing of its shading.
+        agree &= reached[:, i]
         n = int(agree.sum())
         bad = int((agree & ~used[:, i]).sum())
         rec = by_sphere.get(i)

@@ -259,8 +259,9 @@ def prepare_spheres(
     # The screening and each calibration round read the spheres' pixels at the geometry they
     # start from; a second round starts from moved centres and may read others.
     if params.calibration_rounds <= 1:
-        rows, cols = pixel_union(spheres.pixels(footprint_from_name(params.footprint),
-                                                params.min_cos_view))
+        # With a margin: the calibration moves centres, and a pixel it then needs but that
+        # was not read would be taken for a black one.
+        rows, cols = spheres.read_pixels(grow_px=2.0)
         # Decoding is the cost: `jobs` processes, each sending back only these pixels.
         for got in _gather_photos([paths[p] for p in pick], rows, cols,
                                   capture.camera.response, reference, jobs):
@@ -389,12 +390,13 @@ def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
 
 
 def photo_cache_key(capture, object_photo: Path, sphere_photo: Path, spheres: SpheresResult,
-                    params: LightsParams, reference=None) -> str:
+                    params: LightsParams, reference=None, spheres_key: str | None = None) -> str:
     """Cache key of one photo's result: its name, size and mtime, the spheres, the parameters
-    and the capture's reference exposure."""
+    and the capture's reference exposure.  `spheres_key` is ``spheres.key()`` computed once
+    (it serialises every sphere's excluded pixels: 0.1 s a call at 12 MP)."""
     h = hashlib.sha256()
-    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|{capture.camera.response}|"
-             f"{reference!r}|".encode())
+    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres_key or spheres.key()}|"
+             f"{capture.camera.response}|{reference!r}|".encode())
     for p in (object_photo, sphere_photo):
         h.update(f"{stamp_line(capture.relative_name(Path(p)), p)}|".encode())
     return h.hexdigest()[:32]
@@ -442,7 +444,8 @@ def estimate_capture_lights(
     from ffls.imaging.linear import reference_exposure
 
     reference = reference_exposure(sphere_photos)
-    keys = [photo_cache_key(capture, p, q, spheres, params, reference)
+    spheres_key = spheres.key()
+    keys = [photo_cache_key(capture, p, q, spheres, params, reference, spheres_key)
             for p, q in zip(photos, sphere_photos, strict=True)]
     if use_cache:
         for i, key in enumerate(keys):

@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 
 from ffls.conventions import angle_between_deg, normalize
 from ffls.display import luminance
-from ffls.lights.bounce import _tangent_basis, bounce_factor
+from ffls.lights.bounce import BounceShapes, _tangent_basis, bounce_factor
 from ffls.lights.glossy import glossy_highlights, sphere_kinds
 from ffls.lights.lightsfile import (
     STATUS_OK,
@@ -237,6 +237,7 @@ def fit_sphere_light(
     bounce: float = 0.0,
     center: NDArray | None = None,
     radius: float | None = None,
+    bounce_shapes: BounceShapes | None = None,
 ) -> SphereFit:
     """Fit the light of one sphere: eq. (2), then the footprint model (module docstring).
 
@@ -248,6 +249,7 @@ def fit_sphere_light(
     up_camera : (3,) float — the stage's up axis (z) in camera coordinates.
     bounce : float — the sphere's calibrated floor-bounce coefficient κ (kept fixed).
     center, radius : the sphere, camera frame — to leave its own shadow out of the bounce.
+    bounce_shapes : BounceShapes, optional — the photo's bounce integrals, shared.
 
     Returns
     -------
@@ -285,7 +287,10 @@ def fit_sphere_light(
     up = np.asarray(up_camera, dtype=np.float64)
     kappa = float(bounce) if params.bounce else 0.0
     shadow_light = g0 / np.linalg.norm(g0) if kappa and params.bounce_shadow else None
-    Fg = bounce_factor(sp, up, center, radius, shadow_light)[good]
+    if bounce_shapes is not None and shadow_light is not None and center is not None:
+        Fg = bounce_shapes.get(sp, up, center, radius, shadow_light)[good]
+    else:
+        Fg = bounce_factor(sp, up, center, radius, shadow_light)[good]
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -458,6 +463,7 @@ def fit_joint(
     fit_distance: bool = True,
     _pass: int = 0,
     weights: Sequence[NDArray | None] | None = None,
+    bounce_shapes: BounceShapes | None = None,
 ) -> JointFit:
     """One light for all spheres: the near-light model of the module docstring.
 
@@ -475,8 +481,11 @@ def fit_joint(
     weights : per sphere (M,) float or None — robust weights of the pixels (from each sphere's
         own fit, `SphereFit.weights`); pixels at 0 are left out, the others' residuals are
         scaled by √w (a weighted least-squares step of the same IRLS).
+    bounce_shapes : BounceShapes, optional — the photo's bounce integrals, shared.
     """
     from scipy.optimize import least_squares
+
+    shapes = bounce_shapes if bounce_shapes is not None else BounceShapes(tol_deg=0.0)
 
     K = len(pixels)
     up = np.asarray(up_camera, dtype=np.float64)
@@ -502,8 +511,8 @@ def fit_joint(
             # light: taken at the start direction, and refitted once if the fit moved it.
             radius = float(np.linalg.norm(sp.points[0, 0] - centers[k]))
             at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
-            F_list.append(bounce_factor(sp, up, centers[k], radius,
-                                        at_sphere if params.bounce_shadow else None)[good])
+            F_list.append(shapes.get(sp, up, centers[k], radius,
+                                     at_sphere if params.bounce_shadow else None)[good])
         else:
             F_list.append(np.zeros(int(good.sum())))
         k_list.append(np.full(int(good.sum()), k))
@@ -616,10 +625,12 @@ def fit_joint(
     if fit_distance and not 0.0 <= w <= w_max:
         # A light behind the scene centre or inside the spheres' region is no near light.
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, 0.0, s,
-                         params, bounces, fit_distance=False, weights=weights)
+                         params, bounces, fit_distance=False, weights=weights,
+                         bounce_shapes=shapes)
     if _pass == 0 and np.any(kappa > 0) and angle_between_deg(d, d0) > 0.01:
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, w, s,
-                         params, bounces, fit_distance, _pass=1, weights=weights)
+                         params, bounces, fit_distance, _pass=1, weights=weights,
+                         bounce_shapes=shapes)
     if fit_distance:
         J = res.jac
         dof = max(len(y) - len(res.x), 1)
@@ -670,7 +681,9 @@ def estimate_light(
     values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
     sats = [sat[sp.rows, sp.cols] for sp in pixels]
     kappa = np.array([s.bounce if spheres.up_known else 0.0 for s in spheres.spheres])
-    fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius)
+    shapes = BounceShapes()  # the bounce integrals of this photo, shared by its fits
+    fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius,
+                             bounce_shapes=shapes)
             for k, (v, s, sp, sph) in enumerate(zip(values, sats, pixels, spheres.spheres,
                                                     strict=True))]
     kinds = sphere_kinds(spheres, params)
@@ -756,14 +769,15 @@ def estimate_light(
     fit_distance = params.near and len(idx) >= 2
     wts_px = sub([f.weights for f in fits]) if params.robust else None
     joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
-                      params, kappa[idx], fit_distance=fit_distance, weights=wts_px)
+                      params, kappa[idx], fit_distance=fit_distance, weights=wts_px,
+                      bounce_shapes=shapes)
     stage_radius = float(np.max(np.linalg.norm(centers - O, axis=1)))
     if fit_distance and not (joint.inverse_distance > params.near_significance
                              * joint.inverse_distance_se
                              and joint.inverse_distance * params.far_factor * stage_radius > 1):
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
                           joint.direction, 0.0, joint.scales, params, kappa[idx],
-                          fit_distance=False, weights=wts_px)
+                          fit_distance=False, weights=wts_px, bounce_shapes=shapes)
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance

@@ -41,7 +41,7 @@ from ffls.conventions import (
 
 FloatArray = NDArray[np.float64]
 
-SPHERES_VERSION = 5  # 5: candidates and their evidence
+SPHERES_VERSION = 6  # 5: candidates, evidence; 6: blob candidates, size range, lattice
 
 
 # --------------------------------------------------------------------------------------------
@@ -308,8 +308,14 @@ def sign_step(lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatA
 
 def profile_half_width(radius_px: float) -> float:
     """Reach (pixels) of the edge profiles on either side of a sphere's outline: 3.5 px up to a
-    35 px radius, then a tenth of the radius (at most 15 px)."""
-    return float(np.clip(0.1 * radius_px, 3.5, 15.0))
+    35 px radius, then a tenth of the radius.
+
+    Not capped: a photo's edge blur grows with its resolution (optics, demosaicing, a
+    resampled image), and the inside and outside levels must be fitted beyond it.  Capped at
+    15 px, the 12-MP renders of issue 10 (edges spread over ~10 px) put the silhouette centres
+    9–14 mm off (edge residual 1.4–1.6 px); at a tenth of the radius (34 px) 4 mm (0.8 px).
+    """
+    return float(max(0.1 * radius_px, 3.5))
 
 
 def _line_fit(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -453,6 +459,52 @@ class SpherePixels:
         return len(self.rows)
 
 
+def _disc_lattice(u0: float, v0: float, r0: float, shape: tuple[int, int], max_pixels: int,
+                  excluded: Sequence[tuple[int, int]] = (), grow_px: float = 0.0
+                  ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(rows, cols) of the pixels within ``r0 − 0.5 + grow_px`` of (u0, v0), thinned on a
+    stride lattice anchored at the image origin so that at most `max_pixels` of the ungrown
+    disc remain.  Anchored, not at the disc's corner: a centre that moves by a pixel keeps the
+    same lattice, so the pixels read for one geometry are still those of the next."""
+    h, w = shape
+    pad = r0 * 1.05 + 2 + grow_px
+    j0, j1 = max(0, int(np.floor(v0 - pad))), min(h, int(np.ceil(v0 + pad)) + 1)
+    i0, i1 = max(0, int(np.floor(u0 - pad))), min(w, int(np.ceil(u0 + pad)) + 1)
+    jj, ii = np.mgrid[j0:j1, i0:i1]
+    jj, ii = jj.ravel(), ii.ravel()
+    dist = np.hypot(ii - u0, jj - v0)
+    near = dist < r0 - 0.5 + grow_px
+    if len(excluded):
+        ex = np.asarray(excluded, dtype=np.intp).reshape(-1, 2)
+        inside = (ex[:, 0] >= j0) & (ex[:, 0] < j1) & (ex[:, 1] >= i0) & (ex[:, 1] < i1)
+        bad = np.zeros((j1 - j0, i1 - i0), dtype=bool)
+        bad[ex[inside, 0] - j0, ex[inside, 1] - i0] = True
+        near &= ~bad.ravel()
+    count = int(np.count_nonzero(near & (dist < r0 - 0.5)))
+    stride = 1
+    while count / (stride * stride) > max_pixels:
+        stride += 1
+    jj, ii = jj[near], ii[near]
+    if stride > 1:
+        keep = (jj % stride == 0) & (ii % stride == 0)
+        jj, ii = jj[keep], ii[keep]
+    return jj.astype(np.intp), ii.astype(np.intp)
+
+
+def sphere_read_pixels(
+    center: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
+    shape: tuple[int, int], footprint: Footprint | None = None, max_pixels: int = 6000,
+    excluded: Sequence[tuple[int, int]] = (), one_ray_from_px: float = 64.0,
+    max_pixels_one_ray: int = 1000, grow_px: float = 2.0,
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(rows, cols) a fit must read so that `sphere_pixels` of this sphere moved by up to
+    `grow_px` pixels finds every pixel it needs (the shading calibration moves centres)."""
+    u0, v0, r0 = outline_circle(np.asarray(center, dtype=np.float64), radius, K, distortion)
+    if r0 >= one_ray_from_px:
+        max_pixels = min(max_pixels, max_pixels_one_ray)
+    return _disc_lattice(u0, v0, r0, shape, max_pixels, excluded, grow_px)
+
+
 def sphere_pixels(
     center: ArrayLike,
     radius: float,
@@ -489,25 +541,7 @@ def sphere_pixels(
     if r0 >= one_ray_from_px:
         footprint = footprint_from_name("center")
         max_pixels = min(max_pixels, max_pixels_one_ray)
-    h, w = shape
-    pad = r0 * 1.05 + 2
-    j0, j1 = max(0, int(np.floor(v0 - pad))), min(h, int(np.ceil(v0 + pad)) + 1)
-    i0, i1 = max(0, int(np.floor(u0 - pad))), min(w, int(np.ceil(u0 + pad)) + 1)
-    jj, ii = np.mgrid[j0:j1, i0:i1]
-    jj, ii = jj.ravel(), ii.ravel()
-    near = np.hypot(ii - u0, jj - v0) < r0 - 0.5
-    if len(excluded):
-        bad = np.zeros((h, w), dtype=bool)
-        ex = np.asarray(excluded, dtype=np.intp).reshape(-1, 2)
-        bad[ex[:, 0], ex[:, 1]] = True
-        near &= ~bad[jj, ii]
-    jj, ii = jj[near], ii[near]
-    stride = 1
-    while len(jj) / (stride * stride) > max_pixels:
-        stride += 1
-    if stride > 1:
-        keep = ((jj - j0) % stride == 0) & ((ii - i0) % stride == 0)
-        jj, ii = jj[keep], ii[keep]
+    jj, ii = _disc_lattice(u0, v0, r0, shape, max_pixels, excluded)
     S = len(footprint.weights)
     sub = np.stack([ii[:, None] + footprint.offsets[None, :, 0],
                     jj[:, None] + footprint.offsets[None, :, 1]], axis=-1).reshape(-1, 2)
@@ -638,6 +672,16 @@ class SpheresResult:
         return [sphere_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
                               footprint, min_cos_view, excluded=s.excluded)
                 for s in self.spheres]
+
+    def read_pixels(self, grow_px: float = 2.0) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(rows, cols) covering every sphere's pixels after its centre moves by up to
+        `grow_px` pixels (see `sphere_read_pixels`), concatenated."""
+        sets = [sphere_read_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
+                                   excluded=s.excluded, grow_px=grow_px)
+                for s in self.spheres]
+        if not sets:
+            return np.zeros(0, np.intp), np.zeros(0, np.intp)
+        return (np.concatenate([r for r, _ in sets]), np.concatenate([c for _, c in sets]))
 
 
 def occluded_pixels(
