@@ -262,3 +262,24 @@ def test_the_read_pixels_cover_a_sphere_moved_by_a_pixel():
     assert np.array_equal(cols, np.concatenate([q for _, q in each]))
     # Thinned to at most the fits' 1000 pixels a sphere (a whole stride), plus the margin.
     assert all(700 <= len(r) <= 1200 for r, _ in each), [len(r) for r, _ in each]
+
+
+def test_a_capture_of_distant_lights_is_fitted_as_one():
+    # A directional capture whose calibration photos found one "near" light in twelve (a
+    # sphere's error turned into a position) is fitted with distant lights; a hand-held one
+    # keeps the near model; without the record nothing changes.
+    from ffls.conventions import stage_frame_from_spheres
+    from ffls.lights.driver import capture_light_model
+    from ffls.lights.spheres import SpheresResult
+
+    centers = np.array([[0.1, -0.05, 1.8], [-0.1, -0.05, 1.8], [0.0, 0.1, 1.7]])
+    spheres = SpheresResult([Sphere(x, 0.06, (0, 0, 1), 0.1, 10) for x in centers],
+                            stage_frame_from_spheres(centers), (300, 400), np.eye(3),
+                            np.zeros(5))
+    params = LightsParams()
+    assert params.near
+    for record, near in (([1, 12], False), ([0, 24], False), ([5, 12], True),
+                         ([1, 4], True), (None, True)):
+        spheres.calibration = {} if record is None else {"near_lights": record}
+        assert capture_light_model(params, spheres).near is near, record
+    assert capture_light_model(LightsParams(near=False), spheres).near is False

@@ -271,8 +271,13 @@ def calibrate_spheres(
                 # A real sphere's shading departs from the model by a few per cent (gloss, a
                 # soft terminator): fitted to it, the centre would follow that departure
                 # (DiLiGenT's ball: 0.3–0.5 px, 0.3° of light direction), and a large sphere's
-                # silhouette is the better measure.
-                new_spheres.append(sph)
+                # silhouette is the better measure.  Its floor bounce κ is kept: without it a
+                # bright floor's light (κ 0.35 at floor albedo 0.3) biases every direction.
+                new_spheres.append(Sphere(sph.center, sph.radius, sph.circle_px,
+                                          sph.edge_residual_px, sph.edge_points,
+                                          sph.silhouette_center,
+                                          kappa if np.isfinite(kappa) else sph.bounce,
+                                          sph.excluded))
                 rms[k] = float(rel)
                 failed[k] = (f"shading residual {100 * rel:.1f} % of the scale: the silhouette "
                              "centre is kept")
@@ -290,10 +295,14 @@ def calibrate_spheres(
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,
                                 current.up_known)
+    fitted = [e for e in entries if e.ok]
     current.calibration = {
         "photos": len(photos), "rounds": params.calibration_rounds,
         "photos_per_sphere": used, "center_shift_px": shifts, "relative_rms": rms,
         "rms_threshold": sphere_thresholds(current, photos, params),
+        # [near, fitted]: how many of these photos' lights the spheres place at a finite
+        # distance (`ffls.lights.driver.capture_light_model`).
+        "near_lights": [sum(1 for e in fitted if e.position_camera is not None), len(fitted)],
     }
     if any(failed):
         current.calibration["failed"] = failed

@@ -12,7 +12,7 @@ import hashlib
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -402,6 +402,29 @@ def photo_cache_key(capture, object_photo: Path, sphere_photo: Path, spheres: Sp
     return h.hexdigest()[:32]
 
 
+# Below this share of near lights among the calibration photos a capture's lights are distant
+# (a light stage, the sun, a lamp far away): a stray "near" photo is then a sphere's error
+# turned into a position (`capture_light_model`).
+NEAR_SHARE = 0.2
+
+
+def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsParams:
+    """`params` with ``near`` off when the capture's lights are distant.
+
+    Figure 5 triangulates the spheres' rays to a near light; with three rays and one of them
+    off (a sphere partly shadowed by the object, its residual no worse than usual), the bad
+    ray and one good one meet at a point and the third, good one, is dropped: a directional
+    capture of the generalisation grid had one photo 6.4° off so.  The calibration photos
+    tell which kind of capture this is (``calibration["near_lights"]`` [near, fitted]): when
+    fewer than `NEAR_SHARE` of at least six fitted ones are near, every photo is fitted as
+    lit from a distant light.
+    """
+    near, fitted = (spheres.calibration or {}).get("near_lights") or (None, 0)
+    if not params.near or near is None or fitted < 6 or near >= NEAR_SHARE * fitted:
+        return params
+    return replace(params, near=False)
+
+
 def estimate_capture_lights(
     capture,
     spheres: SpheresResult | None = None,
@@ -434,6 +457,7 @@ def estimate_capture_lights(
     params = params or params_for_capture(capture)
     remove_stale_temporaries(capture.cache_dir / "lights")  # left by a killed run
     spheres = spheres or prepare_spheres(capture, params, use_cache=use_cache)
+    params = capture_light_model(params, spheres)
     photos = list(capture.images)
     sphere_photos = list(capture.photos_for_spheres)
     if len(sphere_photos) != len(photos):
