@@ -27,7 +27,13 @@ from ffls.lights.model import (
     fit_sphere_light,
 )
 from ffls.lights.robust import residual_thresholds
-from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
+from ffls.lights.spheres import (
+    Sphere,
+    SpherePixels,
+    SpheresResult,
+    footprint_from_name,
+    frame_centers,
+)
 from ffls.progress import ProgressCallback
 
 
@@ -191,7 +197,6 @@ def calibrate_spheres(
     (pixels) and the median relative RMS.
     """
     from ffls.conventions import rays_to_pixels, stage_frame_from_spheres
-    from ffls.lights.spheres import Sphere
 
     current = spheres
     # The rejection threshold of each sphere, from its fits in these photos (before anything
@@ -271,13 +276,15 @@ def calibrate_spheres(
                 # A real sphere's shading departs from the model by a few per cent (gloss, a
                 # soft terminator): fitted to it, the centre would follow that departure
                 # (DiLiGenT's ball: 0.3–0.5 px, 0.3° of light direction), and a large sphere's
-                # silhouette is the better measure.  Its floor bounce κ is kept: without it a
-                # bright floor's light (κ 0.35 at floor albedo 0.3) biases every direction.
+                # silhouette is the better measure.  Its floor bounce κ is kept while the model
+                # still nearly fits (a bright floor: κ 0.35 at floor albedo 0.3, residual
+                # 2.0 %); beyond twice the limit κ soaks up whatever the model lacks (a room's
+                # light: residual 8 %, κ 0.3–0.5, directions 8° off) and stays as it was.
+                keep_kappa = np.isfinite(kappa) and rel <= 2 * params.calibration_max_rms
                 new_spheres.append(Sphere(sph.center, sph.radius, sph.circle_px,
                                           sph.edge_residual_px, sph.edge_points,
                                           sph.silhouette_center,
-                                          kappa if np.isfinite(kappa) else sph.bounce,
-                                          sph.excluded))
+                                          kappa if keep_kappa else sph.bounce, sph.excluded))
                 rms[k] = float(rel)
                 failed[k] = (f"shading residual {100 * rel:.1f} % of the scale: the silhouette "
                              "centre is kept")
@@ -289,8 +296,7 @@ def calibrate_spheres(
             used[k] = len(rows)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
-        centers = np.array([s.center for s in new_spheres])
-        stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
+        stage = stage_frame_from_spheres(frame_centers(new_spheres), stage_origin, stage_up)
         current = SpheresResult(new_spheres, stage, current.shape, current.K,
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,

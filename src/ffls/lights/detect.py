@@ -29,6 +29,7 @@ from ffls.lights.spheres import (
     _fit_circle,
     _sample,
     fit_sphere,
+    frame_centers,
     plane_defined,
     radial_edges,
 )
@@ -525,7 +526,7 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
         r["sphere"] = i
     spheres = [r["sphere_fit"] for r in kept]
     centers = np.array([s.center for s in spheres])
-    stage = stage_frame_from_spheres(centers, stage_origin, stage_up)
+    stage = stage_frame_from_spheres(frame_centers(spheres), stage_origin, stage_up)
     return SpheresResult(spheres, stage, tuple(shape), K, dist, hinted=hinted,
                          percentile=percentile,
                          up_known=stage_up is not None or plane_defined(centers),
@@ -540,6 +541,9 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
 # even hemisphere in the generalisation grid — and the photo's own check drops it there, so only
 # a candidate that fails more often than it follows is turned away.
 SHADING_FAIL_SHARE = 0.5
+# Fewer photos than this where the others' light reaches a candidate say nothing either way (a
+# 5 px sphere far back is reached by a few of twelve).
+SHADING_MIN_PHOTOS = 5
 # The evidence of the photos is read from at most this many of them (evenly spread).
 SCREEN_PHOTOS = 12
 # Largest difference of rg-chromaticity (R/(R+G+B), G/(R+G+B)) from the other spheres' under the
@@ -661,7 +665,7 @@ def screen_spheres(
         rec = by_sphere.get(i)
         if rec is not None and n:
             rec["inconsistent_photos"] = [bad, n]
-        if n and bad >= 2 and bad > SHADING_FAIL_SHARE * n:
+        if n >= SHADING_MIN_PHOTOS and bad > SHADING_FAIL_SHARE * n:
             reasons[i] = (f"its shading does not follow the light the other spheres see in "
                           f"{bad} of {n} photos (part of the object, shadowed by it?)")
     if neutral:

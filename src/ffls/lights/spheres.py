@@ -684,6 +684,24 @@ class SpheresResult:
         return (np.concatenate([r for r, _ in sets]), np.concatenate([c for _, c in sets]))
 
 
+def frame_centers(spheres: Sequence[Sphere]) -> FloatArray:
+    """(K, 3) the centres the stage frame is built from: each calibrated centre's line of
+    sight, at its silhouette's distance (eq. 1).
+
+    The shading pins a centre across the line of sight far better than the silhouette, but
+    along it only weakly: interreflections the model lacks pull the depth by millimetres, and
+    the plane of four centres 0.5 m apart tilts by a quarter of a degree (generalisation grid:
+    stage tilt 0.24–0.25° with shading depth, 0.05–0.06° with silhouette depth, six spheres
+    and issue stage A's area light).  The light fits keep the calibrated centres.
+    """
+    out = []
+    for s in spheres:
+        c = np.asarray(s.center, dtype=np.float64)
+        sil = c if s.silhouette_center is None else np.asarray(s.silhouette_center, np.float64)
+        out.append(c / np.linalg.norm(c) * np.linalg.norm(sil))
+    return np.array(out)
+
+
 def occluded_pixels(
     image: NDArray, center: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, low: float = 0.25, high: float = 1.6,
