@@ -6,11 +6,13 @@ directions, RGB).  Three figures per method:
 
 * ``scaled`` — after the best single scale per photo (a hand-held light's intensity per photo is
   not known): ‖s p − I‖ / ‖I‖ with s = ⟨p, I⟩ / ⟨p, p⟩;
-* ``+intensity, scaled`` — the same, the other photos first divided by their estimated relative
-  intensities (`ffls.rti.bases.estimate_intensities`, jointly with the idw fit);
+* ``+intensity, scaled`` — the same, the other photos first divided by their relative
+  intensities estimated **from those other photos only** (`ffls.rti.bases.estimate_intensities`,
+  jointly with the idw fit, on the 71 others; nothing of the left-out photo is used but its
+  ``.lp`` direction and, for the scale, the photo itself);
 * ``+intensity, unscaled`` — no best scale: the prediction times the left-out photo's estimated
-  intensity (estimated from all photos, its own included: the RTI tools' light intensity
-  correction).
+  intensity, all intensities estimated from all photos, its own included (the RTI tools' light
+  intensity correction, what ``--estimate-intensity`` does).
 
 Usage::
 
@@ -38,14 +40,16 @@ from ffls.lights.lightsfile import read_lights
 from ffls.relight.smooth import basis_terms
 from ffls.relight.weights import direction_weights
 from ffls.rti.bases import estimate_intensities, robust_fit
+from ffls.rti.kriging import level_kriging_weights, photo_levels
 
 DATA = Path(os.environ.get("FFLS_SHARED_DATA", Path(__file__).resolve().parents[1] / ".." /
                            "shared" / "data"))
-LINEAR = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh")
+LINEAR = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh", "kriging")
 ROBUST = ("robust-ptm", "robust-hsh")
 LABEL = {"voronoi": "box (nearest photo)", "linear": "linear (3 photos)",
          "idw": "idw (6 nearest, 1/angle³)", "rbf": "smooth basis (Gaussian RBF 15°)",
-         "ptm": "PTM (least squares)", "hsh": "HSH order 3 (least squares)",
+         "kriging": "kriging (variogram = angle)", "ptm": "PTM (least squares)",
+         "hsh": "HSH order 3 (least squares)",
          "robust-ptm": "PTM, robust per pixel", "robust-hsh": "HSH order 3, robust per pixel"}
 
 
@@ -62,21 +66,44 @@ def load_capture_arrays(root: Path, lp: Path, response: str, step: int,
     return np.asarray(images, dtype=np.float64), dirs
 
 
-def loo_predictions(x: np.ndarray, dirs: np.ndarray, method: str) -> np.ndarray:
-    """(N, P, 3) each photo predicted from the others at its direction."""
+def loo_intensities(grey: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """(N, N) row i: the intensities of the photos other than i estimated without photo i."""
+    n = len(dirs)
+    out = np.full((n, n), np.nan)
+    for i in range(n):
+        others = np.r_[0:i, i + 1:n]
+        out[i, others] = estimate_intensities(grey[others], dirs[others], "idw")
+    return out
+
+
+def loo_predictions(x: np.ndarray, dirs: np.ndarray, method: str,
+                    intensities: np.ndarray | None = None) -> np.ndarray:
+    """(N, P, 3) each photo predicted from the others at its direction.
+
+    `intensities`: (N, N) — row i divides the photos other than i (`loo_intensities`), or
+    (N,) shared by every i.
+    """
     n = len(dirs)
     out = np.empty_like(x)
     for i in range(n):
         others = np.r_[0:i, i + 1:n]
-        if method in LINEAR:
+        xo = x[others]
+        if intensities is not None:
+            s = intensities[i] if intensities.ndim == 2 else intensities
+            xo = xo / s[others, None, None]
+        if method == "kriging":  # its levels, like everything else, from the others only
+            levels = photo_levels(xo.mean(axis=2), dirs[others])
+            w = level_kriging_weights(dirs[others], levels, dirs[i:i + 1])[0]
+            out[i] = np.tensordot(w, xo, axes=1)
+        elif method in LINEAR:
             w = direction_weights(dirs[others], dirs[i:i + 1], method)[0]
-            out[i] = np.tensordot(w, x[others], axes=1)
+            out[i] = np.tensordot(w, xo, axes=1)
         else:
             basis = method.split("-", 1)[1]
             terms = basis_terms(basis, dirs[others])
             q = basis_terms(basis, dirs[i:i + 1])[0]
             for c in range(3):
-                out[i, :, c] = q @ robust_fit(terms, x[others, :, c])
+                out[i, :, c] = q @ robust_fit(terms, xo[:, :, c])
     return out
 
 
@@ -90,13 +117,15 @@ def rel_errors(pred: np.ndarray, truth: np.ndarray, scale: bool) -> np.ndarray:
 
 
 def table(name: str, x: np.ndarray, dirs: np.ndarray, methods: list[str], scaled: bool) -> None:
-    s = estimate_intensities(x.mean(axis=2), dirs, "idw")
-    xc = x / s[:, None, None]
+    grey = x.mean(axis=2)
+    s = estimate_intensities(grey, dirs, "idw")
+    s_loo = loo_intensities(grey, dirs) if scaled else None
     print(f"\n{name}: {len(dirs)} photos, {x.shape[1]} pixels; relative intensities "
           f"{s.min():.2f}–{s.max():.2f}")
     if scaled:
-        print("| method | scaled | +intensity, scaled | unscaled | +intensity, unscaled | s |")
-        print("|---|---|---|---|---|---|")
+        print("| method | scaled | +intensity, scaled | (mean) | unscaled | +intensity, unscaled "
+              "| s |")
+        print("|---|---|---|---|---|---|---|")
     else:
         print("| method | unscaled (median) | mean | s |")
         print("|---|---|---|---|")
@@ -104,10 +133,12 @@ def table(name: str, x: np.ndarray, dirs: np.ndarray, methods: list[str], scaled
         t0 = time.perf_counter()
         if scaled:
             p0 = loo_predictions(x, dirs, m)
-            p1 = loo_predictions(xc, dirs, m)
-            cols = [np.median(rel_errors(p0, x, True)), np.median(rel_errors(p1, x, True)),
+            p1 = loo_predictions(x, dirs, m, s_loo)
+            p2 = loo_predictions(x, dirs, m, s)
+            e1 = rel_errors(p1, x, True)
+            cols = [np.median(rel_errors(p0, x, True)), np.median(e1), np.mean(e1),
                     np.median(rel_errors(p0, x, False)),
-                    np.median(rel_errors(p1 * s[:, None, None], x, False))]
+                    np.median(rel_errors(p2 * s[:, None, None], x, False))]
         else:
             e = rel_errors(loo_predictions(x, dirs, m), x, False)
             cols = [np.median(e), np.mean(e)]

@@ -126,6 +126,8 @@ def test_init_with_lights_writes_manifest_and_lights_json_with_axes(tmp_path, ca
                  str(tmp_path / "sky.exr")]) == 0
     assert main(["-q", "relight", str(root), "--envmap", "procedural:overcast", "--filter",
                  "robust-hsh", "-o", str(tmp_path / "x.exr")]) == 2
+    assert main(["-q", "relight", str(root), "--envmap", "procedural:overcast", "--filter",
+                 "kriging", "-o", str(tmp_path / "x.exr")]) == 2
 
 
 def test_estimated_intensities_recover_a_hand_held_lamps_variation():

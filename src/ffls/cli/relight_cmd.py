@@ -12,8 +12,9 @@ from ffls.cli import common
 EXAMPLE = ("ffls relight out/stage --envmap ../shared/data/envmaps/probes/uffizi.hdr "
            "-o uffizi.exr --figures figs/")
 LDR = (".png", ".jpg", ".jpeg")
-FILTERS = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh", "robust-ptm", "robust-hsh")
-DEFAULT_DIRECTION = "idw"
+FILTERS = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh", "kriging", "robust-ptm",
+           "robust-hsh")
+DEFAULT_DIRECTION = "kriging"
 IMAGE_SUFFIXES = (".exr", ".hdr", ".pic", ".pfm", *LDR)
 
 
@@ -66,7 +67,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "idw (inverse-distance blend of the 6 nearest), rbf (Gaussian radial "
                         "basis), ptm or hsh (least-squares polynomial texture map / order-3 "
                         "hemispherical harmonics fitted to all photos) — all linear in the "
-                        "photos; with --direction also robust-ptm / robust-hsh (per-pixel fits "
+                        "photos; with --direction also kriging (ordinary kriging on the sphere "
+                        "of light directions, variogram = angle) and robust-ptm / robust-hsh "
+                        "(per-pixel fits "
                         "that ignore shadows and highlights) (default: voronoi for maps, "
                         f"{DEFAULT_DIRECTION} for --direction, the best measured; "
                         "docs/benchmarks.md)")
@@ -145,6 +148,9 @@ def _run(args: argparse.Namespace) -> int:
     if args.filter.startswith("robust-"):
         raise UsageError(f"--filter {args.filter} fits every pixel on its own; maps need a "
                          "filter linear in the photos (voronoi, linear, idw, rbf, ptm, hsh)")
+    if args.filter == "kriging":
+        raise UsageError("--filter kriging serves --direction; maps take voronoi, linear, idw, "
+                         "rbf, ptm or hsh")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         envs = [load_envmap(m, args.layout, args.rotate, args.exposure) for m in args.envmap]
