@@ -296,7 +296,13 @@ def calibrate_spheres(
             used[k] = len(rows)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
-        stage = stage_frame_from_spheres(frame_centers(new_spheres), stage_origin, stage_up)
+        # The plane's normal from `frame_centers`; the scene centre from the calibrated ones (a
+        # near light's direction is taken from it: silhouette depths moved it by millimetres,
+        # and the hand-held directions by 0.15°).
+        centers = np.array([x.center for x in new_spheres])
+        stage = stage_frame_from_spheres(frame_centers(new_spheres),
+                                         centers.mean(axis=0) if stage_origin is None
+                                         else stage_origin, stage_up)
         current = SpheresResult(new_spheres, stage, current.shape, current.K,
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,

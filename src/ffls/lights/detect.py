@@ -526,7 +526,9 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
         r["sphere"] = i
     spheres = [r["sphere_fit"] for r in kept]
     centers = np.array([s.center for s in spheres])
-    stage = stage_frame_from_spheres(frame_centers(spheres), stage_origin, stage_up)
+    stage = stage_frame_from_spheres(frame_centers(spheres),
+                                     centers.mean(axis=0) if stage_origin is None
+                                     else stage_origin, stage_up)
     return SpheresResult(spheres, stage, tuple(shape), K, dist, hinted=hinted,
                          percentile=percentile,
                          up_known=stage_up is not None or plane_defined(centers),

@@ -692,7 +692,8 @@ def frame_centers(spheres: Sequence[Sphere]) -> FloatArray:
     along it only weakly: interreflections the model lacks pull the depth by millimetres, and
     the plane of four centres 0.5 m apart tilts by a quarter of a degree (generalisation grid:
     stage tilt 0.24–0.25° with shading depth, 0.05–0.06° with silhouette depth, six spheres
-    and issue stage A's area light).  The light fits keep the calibrated centres.
+    and issue stage A's area light).  The light fits keep the calibrated centres, and the
+    scene centre is their mean.
     """
     out = []
     for s in spheres:
