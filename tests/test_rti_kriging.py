@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from ffls.rti.kriging import (joint_intensities, kriging_loo_weights, kriging_weights,
-                              level_kriging_weights, photo_levels)
+from ffls.rti.kriging import (
+    joint_intensities,
+    kriging_loo_weights,
+    kriging_weights,
+    level_kriging_weights,
+    photo_levels,
+)
 from rti_scene import dome_normals, hemisphere_lights
 
 LIGHTS = hemisphere_lights(60, 12)
