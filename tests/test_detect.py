@@ -283,3 +283,26 @@ def test_a_capture_of_distant_lights_is_fitted_as_one():
         spheres.calibration = {} if record is None else {"near_lights": record}
         assert capture_light_model(params, spheres).near is near, record
     assert capture_light_model(LightsParams(near=False), spheres).near is False
+
+
+def test_frame_centres_weigh_the_two_depths_by_their_errors():
+    # The calibrated centre's line of sight, at the inverse-variance mean of the shading depth
+    # (error R × residual share) and the silhouette's (error z σ_r / r).
+    from ffls.lights.spheres import frame_centers
+
+    true = np.array([0.1, -0.05, 1.8])
+    sight = true / np.linalg.norm(true)
+    cal = sight * (np.linalg.norm(true) + 0.004)            # shading depth 4 mm off
+    sil = sight * (np.linalg.norm(true) - 0.001) + [2e-4, 0, 0]  # 1 mm off, a little aside
+    sharp = Sphere(cal, 0.06, (100.0, 100.0, 35.0), 0.08, 800, silhouette_center=sil)
+    blurred = Sphere(cal, 0.06, (100.0, 100.0, 12.0), 0.8, 60, silhouette_center=sil)
+    # A 35 px silhouette (σ 0.15 mm) against interreflections (1.5 % of R: 0.9 mm).
+    f = frame_centers([sharp], [0.015])[0]
+    assert angle_between_deg(f, cal) < 1e-9  # the calibrated line of sight
+    assert abs(np.linalg.norm(f) - np.linalg.norm(sil)) < 0.0002
+    # A 12 px blurred silhouette (σ 15 mm) against a clean shading fit (0.1 %: 0.06 mm).
+    f = frame_centers([blurred], [0.001])[0]
+    assert abs(np.linalg.norm(f) - np.linalg.norm(cal)) < 0.0001
+    # Not calibrated: the centre is the silhouette's and stays.
+    plain = Sphere(sil, 0.06, (100.0, 100.0, 35.0), 0.08, 800)
+    assert np.allclose(frame_centers([plain])[0], sil)

@@ -300,7 +300,7 @@ def calibrate_spheres(
         # near light's direction is taken from it: silhouette depths moved it by millimetres,
         # and the hand-held directions by 0.15°).
         centers = np.array([x.center for x in new_spheres])
-        stage = stage_frame_from_spheres(frame_centers(new_spheres),
+        stage = stage_frame_from_spheres(frame_centers(new_spheres, rms),
                                          centers.mean(axis=0) if stage_origin is None
                                          else stage_origin, stage_up)
         current = SpheresResult(new_spheres, stage, current.shape, current.K,

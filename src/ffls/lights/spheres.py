@@ -684,22 +684,43 @@ class SpheresResult:
         return (np.concatenate([r for r, _ in sets]), np.concatenate([c for _, c in sets]))
 
 
-def frame_centers(spheres: Sequence[Sphere]) -> FloatArray:
-    """(K, 3) the centres the stage frame is built from: each calibrated centre's line of
-    sight, at its silhouette's distance (eq. 1).
+def frame_centers(spheres: Sequence[Sphere],
+                  relative_rms: Sequence[float | None] | None = None) -> FloatArray:
+    """(K, 3) the centres the stage frame's plane is fitted to, camera frame.
 
     The shading pins a centre across the line of sight far better than the silhouette, but
-    along it only weakly: interreflections the model lacks pull the depth by millimetres, and
-    the plane of four centres 0.5 m apart tilts by a quarter of a degree (generalisation grid:
-    stage tilt 0.24–0.25° with shading depth, 0.05–0.06° with silhouette depth, six spheres
-    and issue stage A's area light).  The light fits keep the calibrated centres, and the
-    scene centre is their mean.
+    its depth less surely: interreflections the model lacks pull it by millimetres, and the
+    plane of four centres 0.5 m apart tilts by a quarter of a degree.  The silhouette's depth
+    (eq. 1) is as good as its radius: δz = z · σᵣ / r, σᵣ the standard error of the mean edge
+    radius (edge residual / √edge points) — fine on a 35 px sphere, poor on a 12 px one.  Each
+    centre keeps its calibrated line of sight, at the inverse-variance mean of the two depths,
+    the shading's error taken as its residual share of the radius (R × relative RMS of the
+    calibration; R when not calibrated).  Generalisation grid: stage tilt 0.25° → 0.06° with six
+    spheres, 0.58° → 0.10° on a bright floor, 0.012° → 0.007° direct only.  The light fits keep
+    the calibrated centres.
+
+    Parameters
+    ----------
+    spheres : the spheres (``center`` calibrated, ``silhouette_center`` by eq. (1)).
+    relative_rms : (K,) each sphere's calibration residual, optional.
     """
     out = []
-    for s in spheres:
+    rel = list(relative_rms) if relative_rms is not None else [None] * len(spheres)
+    for s, rr in zip(spheres, rel, strict=True):
         c = np.asarray(s.center, dtype=np.float64)
-        sil = c if s.silhouette_center is None else np.asarray(s.silhouette_center, np.float64)
-        out.append(c / np.linalg.norm(c) * np.linalg.norm(sil))
+        if s.silhouette_center is None:
+            out.append(c)
+            continue
+        z_cal = float(np.linalg.norm(c))
+        z_sil = float(np.linalg.norm(np.asarray(s.silhouette_center, dtype=np.float64)))
+        sigma_sil = z_sil * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
+            / max(float(s.circle_px[2]), 1e-9)
+        sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
+        if not (np.isfinite(sigma_sil) and sigma_sil > 0 and sigma_cal > 0):
+            out.append(c)
+            continue
+        w = sigma_sil ** 2 / (sigma_sil ** 2 + sigma_cal ** 2)  # the calibrated depth's weight
+        out.append(c / z_cal * (w * z_cal + (1.0 - w) * z_sil))
     return np.array(out)
 
 
