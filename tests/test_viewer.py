@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import http.client
 import json
 import os
@@ -44,44 +45,79 @@ def test_a_low_rank_field_is_recovered_and_quantisation_costs_a_step():
     planes = rng.normal(size=(5, 20, 30))
     coef = rng.normal(size=(12, 3, 5))
     photos = np.einsum("ick,khw->ihwc", coef, planes).astype(np.float32)
-    exact = bs.fit_basis(photos, 8, bits=16)
-    assert exact.n_components == 5  # the rank, not the 8 asked for
+    exact = bs.fit_basis(photos, 8, bits=16, tiles=1)
+    assert exact.tiles[0].n_planes == 5  # the rank, not the 8 asked for
     w = rng.normal(size=(12, 3))
     ref = np.einsum("ic,ihwc->hwc", w, photos.astype(np.float64))
     assert bs.relative_rmse(bs.basis_relight(exact, w), ref) < 1e-4
-    coarse = bs.fit_basis(photos, 8, bits=8)
+    coarse = bs.fit_basis(photos, 8, bits=8, tiles=1)
     err8 = bs.relative_rmse(bs.basis_relight(coarse, w), ref)
     assert 1e-4 < err8 < 2e-2  # 8 bits: about a step of 1/255 of each plane's range
-    truncated = bs.fit_basis(photos, 3, bits=16)
+    truncated = bs.fit_basis(photos, 3, bits=16, tiles=1)
     assert bs.relative_rmse(bs.basis_relight(truncated, w), ref) > 0.05
     assert 0.3 < bs.energy_kept(truncated) < 1.0 and bs.energy_kept(exact) > 0.999999
 
 
-def test_quantise_round_trip_within_half_a_step():
-    rng = np.random.default_rng(1)
-    p = rng.normal(size=(3, 7, 9)) * [[[1.0]], [[10.0]], [[0.01]]]
-    for bits in (8, 16):
-        codes, lo, step = bs.quantise(p, bits)
-        back = lo[:, None, None] + step[:, None, None] * codes
-        assert np.all(np.abs(back - p) <= step[:, None, None] * 0.5 + 1e-12)
-        assert codes.max() == 2 ** bits - 1 and codes.min() == 0
+def test_tiles_recover_a_field_that_is_low_rank_only_locally():
+    # Four quadrants, each the span of its own 4 planes (a different 4 in each): rank 16 over
+    # the image, 4 in every tile.  Four planes a pixel in four tiles are exact; four global
+    # planes are not.
+    rng = np.random.default_rng(4)
+    photos = np.zeros((10, 16, 24, 3), np.float32)
+    for y in (0, 8):
+        for x in (0, 12):
+            planes = rng.normal(size=(4, 8, 12))
+            coef = rng.normal(size=(10, 3, 4))
+            photos[:, y:y + 8, x:x + 12] = np.einsum("ick,khw->ihwc", coef, planes)
+    w = rng.normal(size=(10, 3))
+    ref = np.einsum("ic,ihwc->hwc", w, photos.astype(np.float64))
+    tiled = bs.fit_basis(photos, 4, bits=16, tiles=4)
+    assert tiled.grid == (2, 2) and tiled.tile_shape == (8, 12)
+    assert [t.n_planes for t in tiled.tiles] == [4, 4, 4, 4] and tiled.mean_planes == 4
+    assert bs.relative_rmse(bs.basis_relight(tiled, w), ref) < 1e-4
+    assert bs.relative_rmse(bs.basis_relight(bs.fit_basis(photos, 4, 16, tiles=1), w), ref) > 0.2
 
 
-def test_packed_codes_put_sixteen_bytes_of_planes_in_each_texel():
+def test_planes_go_where_the_singular_values_are_largest_within_the_budget():
+    big, small = np.array([9.0, 8, 7, 6, 5, 4, 3, 2]), np.array([1.0, 0.5, 0.1, 0.1])
+    # 100 pixels each, 4 planes a pixel on average: the big tile takes 8, the small one none
+    assert bs.allocate([big, small], [100, 100], 4) == [8, 0]
+    # per pixel: over 400 pixels the big tile's planes still come first at its own energy, but
+    # at a sixteenth of it the small tile's do (the budget, 3.2 a pixel, takes one group only)
+    assert bs.allocate([big, small], [400, 100], 3.2) == [4, 0]
+    assert bs.allocate([big / 16, small], [400, 100], 3.2) == [0, 4]
+    # capped per tile, and never more planes than the tile's rank
+    assert bs.allocate([big, small[:2]], [100, 100], 8, max_planes=4) == [4, 2]
+    ks = bs.allocate([big, big, small], [50, 100, 100], 3)
+    assert sum(k * p for k, p in zip(ks, [50, 100, 100], strict=True)) <= 3 * 250
+
+
+def test_tile_grid_covers_the_image_with_about_the_tiles_asked_for():
+    assert bs.tile_grid(240, 320, 80) == ((8, 10), (30, 32))
+    assert bs.tile_grid(24, 32, 1) == ((1, 1), (24, 32))
+    (rows, cols), (th, tw) = bs.tile_grid(384, 512, 80)
+    assert (rows - 1) * th < 384 <= rows * th and (cols - 1) * tw < 512 <= cols * tw
+    assert 60 <= rows * cols <= 100 and 0.8 < th / tw < 1.25
+
+
+def test_blocks_hold_every_tile_s_planes_four_to_a_texel():
     rng = np.random.default_rng(2)
-    photos = rng.random((8, 6, 5, 3)).astype(np.float32)
-    b = bs.fit_basis(photos, 20)
-    packed = bs.packed_codes(b)
-    assert packed.shape == (2, 6, 5, 16) and bs.layers(b) == 2
-    assert np.array_equal(packed[1, ..., 3], b.codes[19]) and not packed[1, ..., 4:].any()
-    # as RGBA32UI words (little-endian): word 1 of layer 0 holds planes 4-7, plane 4 lowest
-    words = packed.view("<u4")
-    assert np.array_equal(words[0, ..., 1] & 255, b.codes[4])
-    assert np.array_equal(words[0, ..., 1] >> 24, b.codes[7])
-    b16 = bs.fit_basis(photos, 10, bits=16)
-    p16 = bs.packed_codes(b16)
-    assert p16.shape == (2, 6, 5, 8) and np.array_equal(p16.view("<u4")[1, ..., 0] >> 16,
-                                                        b16.codes[9])
+    photos = rng.random((8, 10, 13, 3)).astype(np.float32)
+    b = bs.fit_basis(photos, 6, tiles=4)
+    codes, first = bs.blocks(b)
+    th, tw = b.tile_shape
+    assert codes.shape[1:] == (b.grid[0] * th, b.grid[1] * tw, 4)
+    n_blocks = sum(-(-t.n_planes // 4) for t in b.tiles)
+    assert codes.shape[0] == -(-n_blocks // len(b.tiles)) and first[-1] < n_blocks
+    for t, f in zip(b.tiles, first, strict=True):
+        hh, ww = t.shape
+        for j in range(t.n_planes):
+            s, r, c = bs.block_origin(b, f + j // 4)
+            assert np.array_equal(codes[s, r:r + hh, c:c + ww, j % 4], t.codes[j])
+    b16 = bs.fit_basis(photos, 6, bits=16, tiles=1)
+    c16, _ = bs.blocks(b16)
+    assert c16.dtype == np.uint16 and c16.shape == (2, 10, 13, 4)
+    assert np.array_equal(c16[1, ..., 1], b16.tiles[0].codes[5]) and not c16[1, ..., 2:].any()
 
 
 def test_target_size_keeps_the_aspect_under_the_budget():
@@ -113,15 +149,22 @@ def site(capture, tmp_path_factory):
 def test_export_writes_the_page_the_basis_and_the_maps(site, capture):
     f = site.folder
     for name in ("index.html", "viewer.js", "viewer.css", "data/viewer.json",
-                 "data/planes.bin.gz", "data/coefficients.f32", "data/hemisphere.png"):
+                 "data/planes.bin.gz", "data/coefficients.f32.gz", "data/hemisphere.png"):
         assert (f / name).is_file(), name
     meta = json.loads((f / "data/viewer.json").read_text())
+    assert meta["format"] == "ffls-viewer" and meta["version"] == 2
     assert [m["name"] for m in meta["maps"]] == ["windows", "windows-2"]  # as ffls relight
     assert meta["width"] == 32 and meta["height"] == 24 and meta["components"] == 16
-    assert meta["layers"] == 1 and len(meta["photos"]) == 40  # 16 planes of 8 bits a texel
+    assert len(meta["photos"]) == 40 and meta["grid"] == list(site.basis.grid)
     assert np.allclose(meta["irradiance"], np.linspace(0.5, 2.0, 40))
-    coef = np.fromfile(f / "data/coefficients.f32", dtype="<f4").reshape(40, 3, 16)
-    assert np.allclose(coef, site.basis.coefficients, rtol=1e-6, atol=1e-7)
+    coef = np.frombuffer(gzip.decompress((f / "data/coefficients.f32.gz").read_bytes()), "<f4")
+    for entry, t in zip(meta["tiles"], site.basis.tiles, strict=True):
+        assert (entry["y"], entry["x"], entry["planes"]) == (t.y, t.x, t.n_planes)
+        mine = coef[entry["coefficients"]:entry["coefficients"] + t.coefficients.size]
+        assert np.allclose(mine.reshape(t.coefficients.shape), t.coefficients, rtol=1e-6,
+                           atol=1e-9)
+    planes = np.frombuffer(gzip.decompress((f / "data/planes.bin.gz").read_bytes()), np.uint8)
+    assert np.array_equal(planes, bs.blocks(site.basis)[0].ravel())
     env = latlong_from_export(f, "windows")
     assert np.array_equal(env.pixels, em.load_envmap("procedural:windows").pixels)
     html = (f / "index.html").read_text()

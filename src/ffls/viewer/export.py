@@ -3,11 +3,14 @@
 Layout of an export (``docs/capture-format.md`` has the same table)::
 
     index.html viewer.js viewer.css      the page (package data, hand-written, no network)
-    data/viewer.json                     sizes, lights, irradiance, planes' offsets and steps,
-                                         maps, photos, filter, domain, triangulation
-    data/planes.bin.gz                   L layers of H × W RGBA32UI texels, 16 bytes of codes
-                                         each (16 planes of 8 bits or 8 of 16 bits, LE)
-    data/coefficients.f32                (N, 3, K) float32 LE — photo i, channel c ≈ Σ C B̂_k
+    data/viewer.json                     sizes, the tile grid and each tile's planes, block and
+                                         coefficients, lights, irradiance, maps, photos, filter,
+                                         domain, triangulation
+    data/planes.bin.gz                   S slices of rows·h × cols·w texels of 4 codes (uint8,
+                                         or uint16 LE): tile-sized blocks of 4 planes each
+                                         (`ffls.viewer.basis.blocks`)
+    data/coefficients.f32                per tile, (N, 3, K_t + 1) float32 LE — photo i,
+                                         channel c ≈ C₀ + Σ_j C_j · code_j over the tile
     data/maps/NAME.f32.gz                (h, w, 3) float32 LE lat-long radiance (stage frame)
     data/maps/NAME.png                   its thumbnail
     data/photos/NNNN.jpg                 each photo ÷ its irradiance, sRGB, at the viewer's size
@@ -41,7 +44,7 @@ from ffls.relight.envmap import PROCEDURAL_NAMES, PROCEDURAL_PREFIX, EnvMap, env
 from ffls.viewer import basis as bs
 
 FORMAT_NAME = "ffls-viewer"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 1: one global basis, RGBA32UI layers (its exports carry their own page)
 MAP_WIDTH = 512
 THUMB_WIDTH = 128
 DISC_SIZE = 256
@@ -206,6 +209,7 @@ def is_current(folder: str | os.PathLike[str], key: str) -> bool:
 def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[str] = (),
                   layout: str | None = None, lights: object = None,
                   components: int = bs.DEFAULT_COMPONENTS, bits: int = 8,
+                  tiles: int = bs.DEFAULT_TILES,
                   max_pixels: int = bs.DEFAULT_MAX_PIXELS, method: str = "voronoi",
                   domain: str = "upper", use_irradiance: bool = True, procedurals: bool = True,
                   field=None, jobs: int = 1, progress=None,
@@ -220,7 +224,8 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
         procedural maps are added after them unless `procedurals` is False.
     layout : map layout for square files, as ``ffls relight --layout``.
     lights : lights.json / .lp path, or None for the capture's ``lights.json``.
-    components, bits : the basis (`ffls.viewer.basis.fit_basis`).
+    components, bits, tiles : the basis (`ffls.viewer.basis.fit_basis`): planes per pixel on
+        average, bits per plane value, tiles in the grid (1: one global basis).
     max_pixels : the viewer's image is at most this many pixels (area-averaged).
     method : ``"voronoi"`` or ``"linear"`` — the filter the page uses (as ``--filter``).
     domain : ``"upper"`` or ``"full"``.
@@ -233,7 +238,7 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
     -------
     ExportResult
     """
-    from ffls.files import write_bytes_atomic, write_json_atomic
+    from ffls.files import write_json_atomic
     from ffls.imaging.codec import write_jpeg, write_png
     from ffls.relight.combine import load_lights
     from ffls.relight.envmap import load_envmap
@@ -254,7 +259,7 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
         field = build_field(capture, jobs=jobs, progress=progress)
     index = field.index_of(lt.images)
     photos = bs.resize_photos(np.stack([field.photo(int(i)) for i in index]), max_pixels)
-    basis = bs.fit_basis(photos, components, bits)
+    basis = bs.fit_basis(photos, components, bits, tiles)
     irr = lt.irradiance if (use_irradiance and lt.irradiance is not None) else None
 
     out = Path(out_dir)
@@ -263,10 +268,15 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
         if (data / sub).exists():
             shutil.rmtree(data / sub)
         (data / sub).mkdir(parents=True, exist_ok=True)
-    codes = bs.packed_codes(basis)
+    (data / "coefficients.f32").unlink(missing_ok=True)  # a version-1 export's
+    codes, first = bs.blocks(basis)
     _write_gz(data / "planes.bin.gz", codes.astype(codes.dtype.newbyteorder("<")).tobytes())
-    write_bytes_atomic(data / "coefficients.f32",
-                       basis.coefficients.astype("<f4").tobytes())
+    coef = [t.coefficients.astype("<f4").ravel() for t in basis.tiles]
+    _write_gz(data / "coefficients.f32.gz", np.concatenate(coef).tobytes())
+    coef_at = np.concatenate([[0], np.cumsum([len(c) for c in coef])[:-1]]).astype(int)
+    tile_entries = [{"y": t.y, "x": t.x, "height": t.shape[0], "width": t.shape[1],
+                     "planes": t.n_planes, "block": int(f), "coefficients": int(c)}
+                    for t, f, c in zip(basis.tiles, first, coef_at, strict=True)]
     maps = []
     for env, name, spec in zip(envs, names, specs, strict=True):
         ll = viewer_latlong(env)
@@ -291,10 +301,11 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
         "format": FORMAT_NAME, "version": FORMAT_VERSION,
         "capture": capture.name if getattr(capture, "name", None) else capture.root.name,
         "width": w, "height": h, "source_size": [field.width, field.height],
-        "components": basis.n_components, "layers": bs.layers(basis), "bits": basis.bits,
-        "offsets": basis.offsets.tolist(), "steps": basis.steps.tolist(),
-        "energy_kept": bs.energy_kept(basis),
-        "planes": "planes.bin.gz", "coefficients": "coefficients.f32",
+        "components": basis.n_components, "mean_planes": basis.mean_planes,
+        "bits": basis.bits, "energy_kept": bs.energy_kept(basis),
+        "grid": list(basis.grid), "tile_size": list(basis.tile_shape),
+        "slices": int(codes.shape[0]), "tiles": tile_entries,
+        "planes": "planes.bin.gz", "coefficients": "coefficients.f32.gz",
         "filter": method, "domain": domain,
         "lights": cv.normalize(lt.directions).tolist(),
         "irradiance": None if irr is None else [float(e) for e in irr],

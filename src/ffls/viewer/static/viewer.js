@@ -5,9 +5,10 @@
 // goes to its nearest light by angle (the angular Voronoi cell, paper section 6), and a photo's
 // weight is Σ L·Ω over its cell, per RGB channel, divided by the photo's irradiance; or, with the
 // linear filter, each texel is shared among the three lights of its spherical triangle by
-// barycentric coordinates.  The weights (N × 3) times the basis coefficients (N × 3 × K) give
-// K × 3 numbers; the fragment shader sums the K quantised basis planes with them in linear
-// light, then applies exposure, tone mapping and the sRGB encoding (IEC 61966-2-1).
+// barycentric coordinates.  The image is a grid of tiles, each with its own basis of K_t
+// quantised planes (ffls/viewer/basis.py): per tile, the weights (N × 3) times its coefficients
+// (N × 3 × (K_t + 1)) give (K_t + 1) × 3 numbers, and one draw per tile sums its planes with them
+// in linear light, then applies exposure, tone mapping and the sRGB encoding (IEC 61966-2-1).
 "use strict";
 
 (function () {
@@ -15,7 +16,7 @@
   const TONEMAPS = ["none", "reinhard", "filmic"];
   const state = {
     meta: null, coef: null, maps: {}, map: null, rotate: 0, exposure: 0, tonemap: "none",
-    light: null, photo: null, gl: null, prog: null, uni: null, dirty: true, busy: false,
+    light: null, photo: null, gl: null, progs: {}, tiles: [], dirty: true, busy: false,
   };
   const $ = (id) => document.getElementById(id);
 
@@ -249,50 +250,47 @@
   }
 
   // ------------------------------------------------------------------------------------------
-  // WebGL2: basis planes in a TEXTURE_2D_ARRAY, four planes per RGBA layer
+  // WebGL2: a tiled basis, one draw per tile (ffls/viewer/basis.py)
   // ------------------------------------------------------------------------------------------
 
   const VERTEX = `#version 300 es
-in vec2 pos;
+layout(location = 0) in vec2 pos;
 void main() { gl_Position = vec4(pos, 0.0, 1.0); }`;
 
-  // Each RGBA32UI texel of layer l holds T = 16 (8-bit) or 8 (16-bit) codes, word c holding
-  // planes T·l + (T/4)·c … low bits first (ffls/viewer/basis.py packed_codes): one fetch per 16
-  // planes, unpacked with shifts; the loop is written out so every index is a constant.
-  function fragmentSource(layers, bits) {
-    const per = bits === 16 ? 2 : 4, mat = per === 4 ? "mat4x3" : "mat2x3";
-    const vec = per === 4 ? "vec4" : "vec2";
-    const unpack = per === 4 ? "(uvec4(w) >> uvec4(0u, 8u, 16u, 24u)) & 255u"
-      : "(uvec2(w) >> uvec2(0u, 16u)) & 65535u";
+  // The program of a tile with `groups` blocks of four planes: each block is one texel fetch
+  // (RGBA8, the codes ÷ 255; RGBA16UI, the codes) times a mat4x3 of RGB coefficients — the
+  // coefficients carry the exposure gain and the codes' unit, so the shader is a sum, the tone
+  // map (fixed per program: a uniform branch costs as much as the sum on a software rasteriser)
+  // and the sRGB encoding.  Every array index is a constant.
+  function fragmentSource(groups, bits, tonemap, rows) {
+    const sampler = bits === 16 ? "usampler2DArray" : "sampler2DArray";
+    const fetch = (l) => {
+      const t = `texelFetch(planes, ivec3(p + org[${l}].xy, org[${l}].z), 0)`;
+      return bits === 16 ? `vec4(${t})` : t;
+    };
     let sum = "";
-    for (let l = 0; l < layers; l++) {
-      sum += `  t = texelFetch(planes, ivec3(p, ${l}), 0);\n`;
-      for (let c = 0; c < 4; c++) sum += `  s += coef[${4 * l + c}] * unpack(t[${c}]);\n`;
-    }
+    for (let l = 0; l < groups; l++) sum += `  s += coef[${l}] * ${fetch(l)};\n`;
+    const decl = groups ? `uniform highp ${sampler} planes;
+uniform mat4x3 coef[${groups}];  // column j of block l: the RGB coefficient of plane 4l + j
+uniform ivec3 org[${groups}];    // block l: (column, row) offset from the image pixel, slice
+` : "";
+    const tone = { none: "", reinhard: "  x = x / (1.0 + x);\n",
+      filmic: "  x = (x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14);\n" }[tonemap];
     return `#version 300 es
 precision highp float;
 precision highp int;
-uniform highp usampler2DArray planes;
-uniform ${mat} coef[${4 * layers}];  // the RGB coefficients of the planes of word c of layer l
-uniform vec3 base;                    // Σ_k a_k · offset_k
-uniform float gain;                   // 2^EV
-uniform int tonemap;                  // 0 none, 1 Reinhard, 2 filmic (Narkowicz's ACES fit)
-uniform int rows;
+${decl}uniform vec3 base;  // the constant term
 out vec4 color;
-${vec} unpack(uint w) { return ${vec}(${unpack}); }
 vec3 srgb(vec3 v) {
   v = clamp(v, 0.0, 1.0);
   return mix(12.92 * v, 1.055 * pow(v, vec3(1.0 / 2.4)) - 0.055, step(vec3(0.0031308), v));
 }
 void main() {
   ivec2 p = ivec2(gl_FragCoord.xy);
-  p.y = rows - 1 - p.y;  // row 0 of the planes is the top of the image
+  p.y = ${rows - 1} - p.y;  // row 0 of the image is its top
   vec3 s = base;
-  uvec4 t;
-${sum}  vec3 x = max(s * gain, 0.0);
-  if (tonemap == 1) x = x / (1.0 + x);
-  else if (tonemap == 2) x = (x * (2.51 * x + 0.03)) / (x * (2.43 * x + 0.59) + 0.14);
-  color = vec4(srgb(x), 1.0);
+${sum}  vec3 x = max(s, 0.0);
+${tone}  color = vec4(srgb(x), 1.0);
 }`;
   }
 
@@ -304,6 +302,43 @@ ${sum}  vec3 x = max(s * gain, 0.0);
     return sh;
   }
 
+  // Programs made when first needed, one per (blocks, tone map).
+  function program(groups, tonemap) {
+    const key = `${groups}:${tonemap}`;
+    if (state.progs[key]) return state.progs[key];
+    const gl = state.gl, meta = state.meta, prog = gl.createProgram();
+    gl.attachShader(prog, state.vertex);
+    gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER,
+      fragmentSource(groups, meta.bits, tonemap, meta.height)));
+    gl.linkProgram(prog);
+    if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) fail("link: " + gl.getProgramInfoLog(prog));
+    gl.useProgram(prog);
+    if (groups) gl.uniform1i(gl.getUniformLocation(prog, "planes"), 0);
+    const p = { prog, coef: gl.getUniformLocation(prog, "coef"),
+      org: gl.getUniformLocation(prog, "org"), base: gl.getUniformLocation(prog, "base") };
+    state.progs[key] = p;
+    state.current = null;
+    return p;
+  }
+
+  // Tile t's blocks in the texture array: block b is in slice b / (rows·cols), grid cell
+  // ((b / cols) mod rows, b mod cols) of tile-sized cells (basis.blocks).
+  function prepareTiles(meta) {
+    const [rows, cols] = meta.grid, [th, tw] = meta.tile_size, cells = rows * cols;
+    return meta.tiles.map((t) => {
+      const groups = Math.ceil(t.planes / 4), org = new Int32Array(3 * Math.max(groups, 1));
+      for (let g = 0; g < groups; g++) {
+        const b = t.block + g;
+        org[3 * g] = (b % cols) * tw - t.x;
+        org[3 * g + 1] = (Math.floor(b / cols) % rows) * th - t.y;
+        org[3 * g + 2] = Math.floor(b / cells);
+      }
+      return { ...t, groups, org, m: new Float32Array(12 * Math.max(groups, 1)),
+        a: new Float64Array(3 * (t.planes + 1)),
+        scissor: [t.x, meta.height - t.y - t.height, t.width, t.height] };
+    }).sort((p, q) => p.groups - q.groups);  // fewer program changes
+  }
+
   function setupGL(meta, planes) {
     const canvas = $("ffls-canvas");
     canvas.width = meta.width; canvas.height = meta.height;
@@ -312,78 +347,87 @@ ${sum}  vec3 x = max(s * gain, 0.0);
       premultipliedAlpha: false,
     });
     if (!gl) fail("this browser has no WebGL2");
-    const prog = gl.createProgram();
-    gl.attachShader(prog, compile(gl, gl.VERTEX_SHADER, VERTEX));
-    gl.attachShader(prog, compile(gl, gl.FRAGMENT_SHADER, fragmentSource(meta.layers, meta.bits)));
-    gl.linkProgram(prog);
-    if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) fail("link: " + gl.getProgramInfoLog(prog));
-    gl.useProgram(prog);
+    state.gl = gl; state.progs = {};
+    state.vertex = compile(gl, gl.VERTEX_SHADER, VERTEX);
     const buf = gl.createBuffer();
     gl.bindBuffer(gl.ARRAY_BUFFER, buf);
     gl.bufferData(gl.ARRAY_BUFFER, new Float32Array([-1, -1, 3, -1, -1, 3]), gl.STATIC_DRAW);
-    const loc = gl.getAttribLocation(prog, "pos");
-    gl.enableVertexAttribArray(loc);
-    gl.vertexAttribPointer(loc, 2, gl.FLOAT, false, 0, 0);
+    gl.enableVertexAttribArray(0);
+    gl.vertexAttribPointer(0, 2, gl.FLOAT, false, 0, 0);
     const tex = gl.createTexture();
     gl.activeTexture(gl.TEXTURE0);
     gl.bindTexture(gl.TEXTURE_2D_ARRAY, tex);
     gl.pixelStorei(gl.UNPACK_ALIGNMENT, 1);
     gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_MIN_FILTER, gl.NEAREST);
     gl.texParameteri(gl.TEXTURE_2D_ARRAY, gl.TEXTURE_MAG_FILTER, gl.NEAREST);
-    // little-endian words, as written by the export (typed arrays use the machine's order)
-    if (new Uint8Array(new Uint32Array([1]).buffer)[0] !== 1) fail("a big-endian machine");
-    gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA32UI, meta.width, meta.height, meta.layers, 0,
-      gl.RGBA_INTEGER, gl.UNSIGNED_INT, new Uint32Array(planes));
-    const uni = {};
-    for (const name of ["planes", "coef", "base", "gain", "tonemap", "rows"])
-      uni[name] = gl.getUniformLocation(prog, name);
-    gl.uniform1i(uni.planes, 0);
-    gl.uniform1i(uni.rows, meta.height);
+    const [rows, cols] = meta.grid, [th, tw] = meta.tile_size;
+    if (meta.bits === 16) {
+      // little-endian words, as written by the export (typed arrays use the machine's order)
+      if (new Uint8Array(new Uint16Array([1]).buffer)[0] !== 1) fail("a big-endian machine");
+      gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA16UI, cols * tw, rows * th, meta.slices, 0,
+        gl.RGBA_INTEGER, gl.UNSIGNED_SHORT, new Uint16Array(planes));
+    } else {
+      gl.texImage3D(gl.TEXTURE_2D_ARRAY, 0, gl.RGBA8, cols * tw, rows * th, meta.slices, 0,
+        gl.RGBA, gl.UNSIGNED_BYTE, new Uint8Array(planes));
+    }
     gl.viewport(0, 0, meta.width, meta.height);
-    state.gl = gl; state.prog = prog; state.uni = uni;
+    gl.enable(gl.SCISSOR_TEST);
+    state.tiles = prepareTiles(meta);
   }
 
-  // K × 3 basis coefficients a_kc = Σ_i w_ic C[i, c, k], folded with each plane's quantisation:
-  // plane_k = offset_k + step_k · q_k, the shader reading the integer code q_k.
-  function uploadWeights(w) {
-    const meta = state.meta, gl = state.gl, C = state.coef, K = meta.components;
-    const n = w.length / 3, a = new Float64Array(3 * K);
-    for (let i = 0; i < n; i++) {
-      for (let ch = 0; ch < 3; ch++) {
-        const wi = w[3 * i + ch];
-        if (wi === 0) continue;
-        const row = (3 * i + ch) * K;
-        for (let k = 0; k < K; k++) a[3 * k + ch] += wi * C[row + k];
+  // Per tile, a_jc = Σ_i w_ic C[i, c, j] (j = 0 the constant term, then the planes).
+  function tileCoefficients(w) {
+    const C = state.coef, n = w.length / 3;
+    for (const t of state.tiles) {
+      const K1 = t.planes + 1, a = t.a;
+      a.fill(0);
+      for (let i = 0; i < n; i++) {
+        for (let ch = 0; ch < 3; ch++) {
+          const wi = w[3 * i + ch];
+          if (wi === 0) continue;
+          const row = t.coefficients + (3 * i + ch) * K1;
+          for (let j = 0; j < K1; j++) a[3 * j + ch] += wi * C[row + j];
+        }
       }
     }
-    const per = meta.bits === 16 ? 8 : 16;  // planes per texel; column k of the mat array is plane k
-    const m = new Float32Array(3 * per * meta.layers), base = [0, 0, 0];
-    for (let k = 0; k < K; k++) {
-      for (let ch = 0; ch < 3; ch++) {
-        m[3 * k + ch] = a[3 * k + ch] * meta.steps[k];
-        base[ch] += a[3 * k + ch] * meta.offsets[k];
+  }
+
+  // Draw every tile: its coefficients times the exposure gain (and 255 for RGBA8, which the
+  // shader reads as code ÷ 255) as uniforms, the tile's scissor box, one triangle.
+  function drawTiles() {
+    const gl = state.gl, gain = Math.pow(2, state.exposure);
+    const unit = gain * (state.meta.bits === 16 ? 1 : 255);
+    let cur = null;
+    for (const t of state.tiles) {
+      const p = program(t.groups, state.tonemap);
+      if (p !== cur) { gl.useProgram(p.prog); cur = p; }
+      const a = t.a, m = t.m;
+      for (let k = 0; k < t.planes; k++)
+        for (let ch = 0; ch < 3; ch++) m[3 * k + ch] = a[3 * (k + 1) + ch] * unit;
+      if (t.groups) {
+        gl.uniformMatrix4x3fv(p.coef, false, m);
+        gl.uniform3iv(p.org, t.org);
       }
+      gl.uniform3f(p.base, a[0] * gain, a[1] * gain, a[2] * gain);
+      gl.scissor(t.scissor[0], t.scissor[1], t.scissor[2], t.scissor[3]);
+      gl.drawArrays(gl.TRIANGLES, 0, 3);
     }
-    if (meta.bits === 16) gl.uniformMatrix2x3fv(state.uni.coef, false, m);
-    else gl.uniformMatrix4x3fv(state.uni.coef, false, m);
-    gl.uniform3f(state.uni.base, base[0], base[1], base[2]);
-    gl.uniform1f(state.uni.gain, Math.pow(2, state.exposure));
-    gl.uniform1i(state.uni.tonemap, TONEMAPS.indexOf(state.tonemap));
   }
 
   const pixel = new Uint8Array(4);
 
   // One finished frame: weights, coefficients, draw, and a 1-pixel read so that the GPU work is
-  // done before the frame counts.  Returns the milliseconds of (weights, draw).
+  // done before the frame counts.  Returns the milliseconds of (weights, coefficients, draw).
   function drawFrame() {
     const t0 = performance.now();
     const w = currentWeights();
     const t1 = performance.now();
-    uploadWeights(w);
+    tileCoefficients(w);
+    const t2 = performance.now();
+    drawTiles();
     const gl = state.gl;
-    gl.drawArrays(gl.TRIANGLES, 0, 3);
     gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, pixel);
-    return [t1 - t0, performance.now() - t1];
+    return [t1 - t0, t2 - t1, performance.now() - t2];
   }
 
   // ------------------------------------------------------------------------------------------
@@ -556,6 +600,8 @@ ${sum}  vec3 x = max(s * gain, 0.0);
     const resp = await fetch(DATA + "viewer.json");
     if (!resp.ok) fail(`cannot load viewer.json: HTTP ${resp.status}`);
     const meta = await resp.json();
+    if (meta.format !== "ffls-viewer" || meta.version !== 2)
+      fail(`this page reads ffls-viewer exports of version 2, not ${meta.format} ${meta.version}`);
     meta.lightsFlat = Float64Array.from(meta.lights.flat());
     if (meta.triangulation) {
       const t = meta.triangulation;
@@ -564,7 +610,7 @@ ${sum}  vec3 x = max(s * gain, 0.0);
     }
     state.meta = meta;
     const [planes, coef] = await Promise.all([
-      fetchBytes(meta.planes, true), fetchBytes(meta.coefficients, false)]);
+      fetchBytes(meta.planes, true), fetchBytes(meta.coefficients, true)]);
     state.coef = new Float32Array(coef);
     setupGL(meta, planes);
     hemiImage = new Image();
@@ -580,7 +626,7 @@ ${sum}  vec3 x = max(s * gain, 0.0);
     if (q.has("tonemap")) p.tonemap = q.get("tonemap");
     if (q.has("light")) p.light = q.get("light");
     for (const k of ["rotate", "exposure"]) if (p[k] !== undefined && !Number.isFinite(Number(p[k]))) fail(`${k} must be a number`);
-    $("info").textContent = `${meta.capture}: ${meta.lights.length} photos, ${meta.width}×${meta.height}, ${meta.components} planes (${meta.bits} bit), filter ${meta.filter}`;
+    $("info").textContent = `${meta.capture}: ${meta.lights.length} photos, ${meta.width}×${meta.height}, ${meta.components} planes a pixel (${meta.bits} bit) in ${meta.tiles.length} tiles, filter ${meta.filter}`;
     window.ffls.startMs = performance.now() - t0;
     await setParams(p);
   }
@@ -592,15 +638,16 @@ ${sum}  vec3 x = max(s * gain, 0.0);
     state: () => ({ map: state.map, rotate: state.rotate, exposure: state.exposure, tonemap: state.tonemap, light: state.light }),
     // Turn the map by `step` degrees per frame for `frames` finished frames.
     bench(frames, step) {
-      let wms = 0, dms = 0;
+      let wms = 0, cms = 0, dms = 0;
       const t0 = performance.now();
       for (let f = 0; f < frames; f++) {
         state.rotate += step;
-        const [a, b] = drawFrame();
-        wms += a; dms += b;
+        const [a, b, c] = drawFrame();
+        wms += a; cms += b; dms += c;
       }
       const total = performance.now() - t0;
-      return { fps: 1000 * frames / total, weights_ms: wms / frames, draw_ms: dms / frames };
+      return { fps: 1000 * frames / total, weights_ms: wms / frames, coef_ms: cms / frames,
+        draw_ms: dms / frames };
     },
   };
 
