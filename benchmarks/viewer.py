@@ -4,16 +4,22 @@ Subcommands (each prints a table):
 
 ``basis CAPTURE``
     Relative RMSE in linear light of the basis relight (`ffls.viewer.basis.basis_relight`, what
-    the shader computes) against the full-field relight, for K = 8, 16, 32, 64 planes of 8 bits
-    (and 16 bits at K = 32 and 64), under the five procedural maps at rotations 0°, 90°, 200°; the
-    share of the field's energy kept; and, as the colour trade-off, the same error (before
-    quantisation) of one basis per channel with K/3 planes each.
+    the shader computes) against the full-field relight, under the five procedural maps at
+    rotations 0°, 90°, 200°: one global basis (1 tile) of K = 8, 16, 32, 64 planes of 8 bits (and
+    16 bits at K = 32 and 64), then tiled bases (K planes a pixel on average, shared out among
+    the tiles) over K and the number of tiles; the share of the field's energy kept; and, for
+    the global rows, as the colour trade-off, the same error (before quantisation) of one basis
+    per channel with K/3 planes each.
 ``page CAPTURE``
-    Export (time, MB), then in headless Chromium (software WebGL2): time to the first frame,
-    the canvas against ``ffls relight … -o x.png`` (every map × 0°, 90°, 200°, linear light after
-    decoding both sRGB images), and the frame rate while turning the map — each frame's weights,
-    coefficients, draw and a 1-pixel ``readPixels`` finished before the next counts.
-    ``--upscale F`` resizes the photos by F first (1 MP from a 512 × 384 capture with 2.25).
+    For each ``--variants K:TILES:BITS`` an export (time, MB), then in one headless Chromium
+    (software WebGL2): time to the first frame, and the frame rate while turning the map — each
+    frame's weights, per-tile coefficients, draws and a 1-pixel ``readPixels`` finished before
+    the next counts — in ``--rounds`` rounds that take the variants in turn (interleaved, so a
+    change of the machine's load hits all alike), with each variant's frame rate as a ratio to
+    the first's, round by round.  ``--match``: the canvas of the first variant against ``ffls
+    relight … -o x.png`` (every map × 0°, 90°, 200°, linear light after decoding both sRGB
+    images).  ``--upscale F`` resizes the photos by F first (1 MP from 512 × 384 with 2.25).
+    The 1-minute load average is printed before and after.
 ``startup CAPTURE``
     Seconds from starting ``ffls view CAPTURE`` to the page's first frame, with no export yet
     (compress + serve) and with the export current (serve only).
@@ -105,6 +111,11 @@ def float_errors(photos, k, weights, refs):
             [bs.relative_rmse(o, r) for o, r in zip(out_c, refs, strict=True)])
 
 
+GLOBAL_ROWS = [(8, 1, 8), (16, 1, 8), (32, 1, 8), (64, 1, 8), (32, 1, 16), (64, 1, 16)]
+TILED_ROWS = [(8, 80, 8), (12, 80, 8), (16, 80, 8), (24, 80, 8), (32, 80, 8), (16, 80, 16),
+              (16, 20, 8), (16, 40, 8), (16, 120, 8)]
+
+
 def run_basis(args) -> None:
     if args.truth_lights:
         truth_lights(args.capture)
@@ -112,23 +123,31 @@ def run_basis(args) -> None:
     lt, photos = _photos(cap)
     photos = bs.resize_photos(photos, args.max_size)
     envs = [e.rotated(r) for e in _maps().values() for r in ROTATIONS]
+    names = [n for n in _maps() for _ in ROTATIONS]
     w = _weights(lt, envs)  # (M, N, 3)
     field = field_from_images(photos)
     refs = np.stack([relight_field(field, wi) for wi in w]).astype(np.float64)
     print(f"capture {args.capture}: {len(photos)} photos, {photos.shape[2]}×{photos.shape[1]}, "
-          f"{len(envs)} map × rotation views")
-    print(f"{'planes':>6} {'bits':>4} {'fit s':>6} {'energy kept':>11} {'median %':>9} "
-          f"{'max %':>6} {'float: joint %':>14} {'per-channel K/3 %':>17}")
-    for k, bits in [(8, 8), (16, 8), (32, 8), (64, 8), (32, 16), (64, 16)]:
+          f"{len(envs)} map × rotation views; load {os.getloadavg()[0]:.1f}")
+    print(f"{'tiles':>5} {'K':>3} {'bits':>4} {'mean':>5} {'max':>4} {'fit s':>6} "
+          f"{'energy kept':>11} {'median %':>9} {'max %':>6} {'float: joint %':>14} "
+          f"{'per-channel K/3 %':>17}  per map (median %)")
+    rows = GLOBAL_ROWS + TILED_ROWS if not args.rows else [
+        tuple(int(v) for v in r.split(":")) for r in args.rows]
+    for k, tiles, bits in rows:
         t = time.perf_counter()
-        b = bs.fit_basis(photos, k, bits)
+        b = bs.fit_basis(photos, k, bits, tiles)
         fit = time.perf_counter() - t
         errs = [bs.relative_rmse(bs.basis_relight(b, wi), r) for wi, r in zip(w, refs,
                                                                                  strict=True)]
-        fj, fc = float_errors(photos, k, w, refs) if bits == 8 else ([np.nan], [np.nan])
-        print(f"{b.n_components:>6} {bits:>4} {fit:>6.1f} {bs.energy_kept(b):>11.6f} "
-              f"{100 * statistics.median(errs):>9.2f} {100 * max(errs):>6.2f} "
-              f"{100 * statistics.median(fj):>14.2f} {100 * statistics.median(fc):>17.2f}")
+        fj, fc = (float_errors(photos, k, w, refs) if bits == 8 and tiles == 1 and args.float
+                  else ([np.nan], [np.nan]))
+        by_map = {n: [e for e, m in zip(errs, names, strict=True) if m == n] for n in names}
+        per = " ".join(f"{n[:4]} {100 * statistics.median(e):.2f}" for n, e in by_map.items())
+        print(f"{len(b.tiles):>5} {k:>3} {bits:>4} {b.mean_planes:>5.1f} {b.max_planes:>4} "
+              f"{fit:>6.1f} {bs.energy_kept(b):>11.6f} {100 * statistics.median(errs):>9.2f} "
+              f"{100 * max(errs):>6.2f} {100 * statistics.median(fj):>14.2f} "
+              f"{100 * statistics.median(fc):>17.2f}  {per}", flush=True)
 
 
 def _serve_page(folder):
@@ -139,6 +158,11 @@ def _serve_page(folder):
     if why:
         sys.exit(f"viewer benchmark: {why}")
     return serve_in_thread(folder)
+
+
+def _variant(text: str) -> tuple[int, int, int]:
+    k, tiles, bits = (text.split(":") + ["", ""])[:3]
+    return int(k), int(tiles or bs.DEFAULT_TILES), int(bits or 8)
 
 
 def run_page(args) -> None:
@@ -161,42 +185,60 @@ def run_page(args) -> None:
                 for i in f0.index_of(lt.images)]
         field = field_from_images(imgs, names=lt.images)
         del imgs
+    variants = [_variant(v) for v in args.variants]
     tmp = Path(tempfile.mkdtemp(prefix="ffls-viewer-bench-"))
+    servers = []
     try:
-        rows = []
-        for k in args.components:
+        exports = []
+        for k, tiles, bits in variants:
             t = time.perf_counter()
-            res = export_viewer(cap, tmp / f"k{k}", components=k, field=field)
-            export_s = time.perf_counter() - t
-            server, url = _serve_page(res.folder)
-            with headless.browser() as page:
-                t = time.perf_counter()
-                headless.open_view(page, url + "index.html?map=windows")
-                first = time.perf_counter() - t
-                page.evaluate("window.ffls.bench(10, 3)")  # warm-up
-                runs = [page.evaluate(f"window.ffls.bench({args.frames}, 3)") for _ in range(3)]
-                med = sorted(runs, key=lambda r: r["fps"])[1]
-                match = None
-                if args.match and field is None:
-                    match = _match(page, url, cap, tmp, main, read_image, srgb_to_linear)
+            res = export_viewer(cap, tmp / f"k{k}-t{tiles}-b{bits}", components=k, tiles=tiles,
+                                bits=bits, field=field)
+            exports.append((res, time.perf_counter() - t))
+        servers = [_serve_page(res.folder) for res, _ in exports]
+        load0 = os.getloadavg()[0]
+        runs: list[list[dict]] = [[] for _ in variants]
+        first: list[list[float]] = [[] for _ in variants]
+        match = None
+        with headless.browser() as page:
+            for _ in range(args.rounds):
+                for j, (_, url) in enumerate(servers):
+                    t = time.perf_counter()
+                    headless.open_view(page, url + "index.html?map=windows")
+                    first[j].append(time.perf_counter() - t)
+                    page.evaluate("window.ffls.bench(5, 3)")  # warm-up: the programs compile
+                    runs[j].append(page.evaluate(f"window.ffls.bench({args.frames}, 3)"))
+            if args.match and field is None:
+                match = _match(page, servers[0][1], cap, tmp, main, read_image, srgb_to_linear)
+        load1 = os.getloadavg()[0]
+        h, w = exports[0][0].basis.shape
+        print(f"capture {args.capture}: {w}×{h} in the viewer, "
+              f"{len(load_lights(cap).images)} photos; {args.rounds} interleaved rounds of "
+              f"{args.frames} frames; 1-minute load {load0:.1f} before, {load1:.1f} after")
+        print(f"{'K':>3} {'tiles':>5} {'bits':>4} {'mean':>5} {'export s':>8} {'MB':>6} "
+              f"{'first frame s':>13} {'fps':>6} {'ratio':>6} {'weights ms':>10} "
+              f"{'coef ms':>7} {'draw ms':>8}")
+        for j, ((k, _, bits), (res, export_s)) in enumerate(zip(variants, exports,
+                                                                   strict=True)):
+            med = {key: statistics.median(r[key] for r in runs[j])
+                   for key in ("fps", "weights_ms", "coef_ms", "draw_ms")}
+            ratio = statistics.median(a["fps"] / b["fps"] for a, b in zip(runs[j], runs[0],
+                                                                          strict=True))
+            print(f"{k:>3} {len(res.basis.tiles):>5} {bits:>4} {res.basis.mean_planes:>5.1f} "
+                  f"{export_s:>8.1f} {res.n_bytes / 1e6:>6.2f} "
+                  f"{statistics.median(first[j]):>13.2f} {med['fps']:>6.1f} {ratio:>6.2f} "
+                  f"{med['weights_ms']:>10.2f} {med['coef_ms']:>7.2f} {med['draw_ms']:>8.2f}")
+        if match:
+            k, tiles, bits = variants[0]
+            print(f"\npage vs ffls relight, K = {k}, {tiles} tiles, {bits} bits "
+                  "(relative RMSE %, linear light):")
+            print(f"{'map':>10} " + " ".join(f"{r:>6g}°" for r in ROTATIONS))
+            for name, errs in match.items():
+                print(f"{name:>10} " + " ".join(f"{100 * e:>7.2f}" for e in errs))
+    finally:
+        for server, _ in servers:
             server.shutdown()
             server.server_close()
-            rows.append((k, res, export_s, first, med, match))
-        h, w = rows[0][1].basis.shape
-        print(f"capture {args.capture}: {w}×{h} in the viewer, "
-              f"{len(load_lights(cap).images)} photos")
-        print(f"{'planes':>6} {'export s':>8} {'MB':>6} {'first frame s':>13} {'fps':>6} "
-              f"{'weights ms':>10} {'draw ms':>8}")
-        for k, res, export_s, first, med, _ in rows:
-            print(f"{k:>6} {export_s:>8.1f} {res.n_bytes / 1e6:>6.2f} {first:>13.2f} "
-                  f"{med['fps']:>6.1f} {med['weights_ms']:>10.2f} {med['draw_ms']:>8.2f}")
-        for k, *_, match in rows:
-            if match:
-                print(f"\npage vs ffls relight, K = {k} (relative RMSE %, linear light):")
-                print(f"{'map':>10} " + " ".join(f"{r:>6g}°" for r in ROTATIONS))
-                for name, errs in match.items():
-                    print(f"{name:>10} " + " ".join(f"{100 * e:>7.2f}" for e in errs))
-    finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
 
@@ -262,10 +304,17 @@ def main(argv=None) -> None:
     b.add_argument("--max-size", type=int, default=bs.DEFAULT_MAX_PIXELS)
     b.add_argument("--truth-lights", action="store_true",
                    help="use truth.json's directions when there is no lights.json")
+    b.add_argument("--rows", nargs="+", metavar="K:TILES:BITS",
+                   help="the bases to measure (default: the table of docs/benchmarks.md)")
+    b.add_argument("--float", action="store_true",
+                   help="also the float errors of the global rows (joint and per-channel SVD)")
     g = sub.add_parser("page")
     g.add_argument("capture")
-    g.add_argument("--components", type=int, nargs="+", default=[bs.DEFAULT_COMPONENTS])
-    g.add_argument("--frames", type=int, default=60)
+    g.add_argument("--variants", nargs="+", metavar="K[:TILES[:BITS]]",
+                   default=[f"{bs.DEFAULT_COMPONENTS}:{bs.DEFAULT_TILES}:8"],
+                   help="bases to compare: planes a pixel, tiles, bits (default: the default)")
+    g.add_argument("--frames", type=int, default=30)
+    g.add_argument("--rounds", type=int, default=3)
     g.add_argument("--upscale", type=float, default=1.0)
     g.add_argument("--match", action="store_true", help="also compare with ffls relight")
     s = sub.add_parser("startup")

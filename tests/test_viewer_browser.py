@@ -17,6 +17,7 @@ from ffls.relight import envmap as em
 from ffls.relight import weights as wt
 from ffls.relight.combine import load_lights, relight_capture
 from ffls.relight.field import build_field
+from ffls.viewer import basis as bs
 from ffls.viewer import headless
 from ffls.viewer.export import export_viewer, latlong_from_export
 from ffls.viewer.server import serve_in_thread
@@ -46,13 +47,16 @@ def site(tmp_path_factory, request):
     irr = rng.uniform(0.5, 2.0, len(dirs))
     root = write_capture(base / "cap", dirs, irradiance=irr, height=48, width=64)
     cap = load_capture(root)
-    # the linear-filter site also stores its planes in 16 bits
-    exports = {m: export_viewer(cap, base / f"site-{m}", method=m, components=32,
-                                bits=8 if m == "voronoi" else 16).folder
-               for m in ("voronoi", "linear")}
+    # the voronoi site has the default basis (tiled, 8 bits); the linear-filter site one global
+    # basis of 32 planes in 16 bits
+    results = {"voronoi": export_viewer(cap, base / "site-voronoi", method="voronoi"),
+               "linear": export_viewer(cap, base / "site-linear", method="linear", components=32,
+                                       bits=16, tiles=1)}
+    exports = {m: r.folder for m, r in results.items()}
     servers = {m: serve_in_thread(f) for m, f in exports.items()}
     with headless.browser() as page:
         yield {"root": root, "cap": cap, "exports": exports, "page": page, "base": base,
+               "basis": {m: r.basis for m, r in results.items()},
                "url": {m: s[1] for m, s in servers.items()}}
     for s, _ in servers.values():
         s.shutdown()
@@ -78,6 +82,27 @@ def test_page_weights_are_the_python_weights(site, method):
         # take the neighbour, whose clipped barycentric coordinates agree to float32 rounding
         tol = 1e-9 if method == "voronoi" else 1e-6
         assert np.max(np.abs(got - want)) < tol * np.max(np.abs(want)), (name, rot)
+
+
+@pytest.mark.parametrize("method", ["voronoi", "linear"])
+def test_canvas_is_the_basis_relight_tile_by_tile(site, method):
+    # What the shader sums is `basis_relight` (every tile's planes, blocks and coefficients):
+    # the canvas equals it to 8-bit rounding, far closer than to the full relight.
+    from ffls.display import to_display
+
+    page, basis = site["page"], site["basis"][method]
+    assert (len(basis.tiles) > 1) == (method == "voronoi")
+    lt = load_lights(site["cap"])
+    for name, rot in (("windows", 30.0), ("sun", 200.0)):
+        env = latlong_from_export(site["exports"][method], name).rotated(rot)
+        w = wt.light_weights(lt.directions, env, "upper", method) / lt.irradiance[:, None]
+        mine = bs.basis_relight(basis, w)
+        ev = float(np.round(auto_exposure_ev(mine)))
+        headless.open_view(page, site["url"][method]
+                           + f"index.html?map={name}&rotate={rot:g}&exposure={ev:g}")
+        got = decode(headless.read_canvas(page))
+        want = decode(to_display(mine, ev, "none"))
+        assert rel_rmse(got, want) < 0.005, (method, name, rel_rmse(got, want))
 
 
 @pytest.mark.slow

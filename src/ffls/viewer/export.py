@@ -209,7 +209,7 @@ def is_current(folder: str | os.PathLike[str], key: str) -> bool:
 def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[str] = (),
                   layout: str | None = None, lights: object = None,
                   components: int = bs.DEFAULT_COMPONENTS, bits: int = 8,
-                  tiles: int = bs.DEFAULT_TILES,
+                  tiles: int = bs.DEFAULT_TILES, max_planes: int = bs.MAX_TILE_PLANES,
                   max_pixels: int = bs.DEFAULT_MAX_PIXELS, method: str = "voronoi",
                   domain: str = "upper", use_irradiance: bool = True, procedurals: bool = True,
                   field=None, jobs: int = 1, progress=None,
@@ -225,7 +225,8 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
     layout : map layout for square files, as ``ffls relight --layout``.
     lights : lights.json / .lp path, or None for the capture's ``lights.json``.
     components, bits, tiles : the basis (`ffls.viewer.basis.fit_basis`): planes per pixel on
-        average, bits per plane value, tiles in the grid (1: one global basis).
+        average, bits per plane value, tiles in the grid (1: one global basis); `max_planes`
+        caps one tile's planes.
     max_pixels : the viewer's image is at most this many pixels (area-averaged).
     method : ``"voronoi"`` or ``"linear"`` — the filter the page uses (as ``--filter``).
     domain : ``"upper"`` or ``"full"``.
@@ -259,7 +260,7 @@ def export_viewer(capture, out_dir: str | os.PathLike[str], envmaps: Sequence[st
         field = build_field(capture, jobs=jobs, progress=progress)
     index = field.index_of(lt.images)
     photos = bs.resize_photos(np.stack([field.photo(int(i)) for i in index]), max_pixels)
-    basis = bs.fit_basis(photos, components, bits, tiles)
+    basis = bs.fit_basis(photos, components, bits, tiles, max_planes)
     irr = lt.irradiance if (use_irradiance and lt.irradiance is not None) else None
 
     out = Path(out_dir)
