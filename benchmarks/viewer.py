@@ -43,6 +43,7 @@ import numpy as np
 
 from ffls.capture.manifest import load_capture
 from ffls.display import auto_exposure_ev
+from ffls.files import read_json
 from ffls.relight import envmap as em
 from ffls.relight.combine import load_lights, photo_weights, relight_field
 from ffls.relight.field import build_field, field_from_images
@@ -190,11 +191,16 @@ def run_page(args) -> None:
     servers = []
     try:
         exports = []
+        keep = Path(args.exports) if args.exports else tmp
         for k, tiles, bits in variants:
+            folder = keep / f"k{k}-t{tiles}-b{bits}-x{args.upscale:g}"
             t = time.perf_counter()
-            res = export_viewer(cap, tmp / f"k{k}-t{tiles}-b{bits}", components=k, tiles=tiles,
-                                bits=bits, field=field)
-            exports.append((res, time.perf_counter() - t))
+            res = (_reuse(folder) if args.exports and (folder / "data" / "viewer.json").is_file()
+                   else None)
+            if res is None:
+                res = export_viewer(cap, folder, components=k, tiles=tiles, bits=bits,
+                                    field=field)
+            exports.append((res, time.perf_counter() - t if res.seconds else float("nan")))
         servers = [_serve_page(res.folder) for res, _ in exports]
         load0 = os.getloadavg()[0]
         runs: list[list[dict]] = [[] for _ in variants]
@@ -240,6 +246,19 @@ def run_page(args) -> None:
             server.shutdown()
             server.server_close()
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _reuse(folder):
+    """An `ExportResult` for an export kept from an earlier run (``--exports``), with what the
+    table needs of its basis (from its ``viewer.json``); its export time is unknown."""
+    from types import SimpleNamespace
+
+    from ffls.viewer.export import ExportResult, folder_size
+
+    meta = read_json(folder / "data" / "viewer.json")
+    basis = SimpleNamespace(shape=(meta["height"], meta["width"]), tiles=meta["tiles"],
+                            mean_planes=meta["mean_planes"])
+    return ExportResult(folder, folder_size(folder), 0.0, basis, [m["name"] for m in meta["maps"]])
 
 
 def _match(page, url, cap, tmp, main, read_image, srgb_to_linear):
@@ -317,6 +336,9 @@ def main(argv=None) -> None:
     g.add_argument("--rounds", type=int, default=3)
     g.add_argument("--upscale", type=float, default=1.0)
     g.add_argument("--match", action="store_true", help="also compare with ffls relight")
+    g.add_argument("--exports", default=None, metavar="DIR",
+                   help="keep the exports in DIR and reuse them in later runs (so that the "
+                        "machine is quiet when the frames are timed)")
     s = sub.add_parser("startup")
     s.add_argument("capture")
     args = p.parse_args(argv)
