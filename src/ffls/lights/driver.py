@@ -12,7 +12,7 @@ import hashlib
 import json
 import os
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -259,8 +259,9 @@ def prepare_spheres(
     # The screening and each calibration round read the spheres' pixels at the geometry they
     # start from; a second round starts from moved centres and may read others.
     if params.calibration_rounds <= 1:
-        rows, cols = pixel_union(spheres.pixels(footprint_from_name(params.footprint),
-                                                params.min_cos_view))
+        # With a margin: the calibration moves centres, and a pixel it then needs but that
+        # was not read would be taken for a black one.
+        rows, cols = spheres.read_pixels(grow_px=2.0)
         # Decoding is the cost: `jobs` processes, each sending back only these pixels.
         for got in _gather_photos([paths[p] for p in pick], rows, cols,
                                   capture.camera.response, reference, jobs):
@@ -389,15 +390,39 @@ def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
 
 
 def photo_cache_key(capture, object_photo: Path, sphere_photo: Path, spheres: SpheresResult,
-                    params: LightsParams, reference=None) -> str:
+                    params: LightsParams, reference=None, spheres_key: str | None = None) -> str:
     """Cache key of one photo's result: its name, size and mtime, the spheres, the parameters
-    and the capture's reference exposure."""
+    and the capture's reference exposure.  `spheres_key` is ``spheres.key()`` computed once
+    (it serialises every sphere's excluded pixels: 0.1 s a call at 12 MP)."""
     h = hashlib.sha256()
-    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|{capture.camera.response}|"
-             f"{reference!r}|".encode())
+    h.update(f"{LIGHTS_VERSION}|{params.key()}|{spheres_key or spheres.key()}|"
+             f"{capture.camera.response}|{reference!r}|".encode())
     for p in (object_photo, sphere_photo):
         h.update(f"{stamp_line(capture.relative_name(Path(p)), p)}|".encode())
     return h.hexdigest()[:32]
+
+
+# Below this share of near lights among the calibration photos a capture's lights are distant
+# (a light stage, the sun, a lamp far away): a stray "near" photo is then a sphere's error
+# turned into a position (`capture_light_model`).
+NEAR_SHARE = 0.2
+
+
+def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsParams:
+    """`params` with ``near`` off when the capture's lights are distant.
+
+    Figure 5 triangulates the spheres' rays to a near light; with three rays and one of them
+    off (a sphere partly shadowed by the object, its residual no worse than usual), the bad
+    ray and one good one meet at a point and the third, good one, is dropped: a directional
+    capture of the generalisation grid had one photo 6.4° off so.  The calibration photos
+    tell which kind of capture this is (``calibration["near_lights"]`` [near, fitted]): when
+    fewer than `NEAR_SHARE` of at least six fitted ones are near, every photo is fitted as
+    lit from a distant light.
+    """
+    near, fitted = (spheres.calibration or {}).get("near_lights") or (None, 0)
+    if not params.near or near is None or fitted < 6 or near >= NEAR_SHARE * fitted:
+        return params
+    return replace(params, near=False)
 
 
 def estimate_capture_lights(
@@ -432,6 +457,7 @@ def estimate_capture_lights(
     params = params or params_for_capture(capture)
     remove_stale_temporaries(capture.cache_dir / "lights")  # left by a killed run
     spheres = spheres or prepare_spheres(capture, params, use_cache=use_cache)
+    params = capture_light_model(params, spheres)
     photos = list(capture.images)
     sphere_photos = list(capture.photos_for_spheres)
     if len(sphere_photos) != len(photos):
@@ -442,7 +468,8 @@ def estimate_capture_lights(
     from ffls.imaging.linear import reference_exposure
 
     reference = reference_exposure(sphere_photos)
-    keys = [photo_cache_key(capture, p, q, spheres, params, reference)
+    spheres_key = spheres.key()
+    keys = [photo_cache_key(capture, p, q, spheres, params, reference, spheres_key)
             for p, q in zip(photos, sphere_photos, strict=True)]
     if use_cache:
         for i, key in enumerate(keys):
