@@ -9,7 +9,7 @@ Layout of an export (``docs/capture-format.md`` has the same table)::
     data/planes.bin.gz                   S slices of rows·h × cols·w texels of 4 codes (uint8,
                                          or uint16 LE): tile-sized blocks of 4 planes each
                                          (`ffls.viewer.basis.blocks`)
-    data/coefficients.f32                per tile, (N, 3, K_t + 1) float32 LE — photo i,
+    data/coefficients.f32.gz             per tile, (N, 3, K_t + 1) float32 LE — photo i,
                                          channel c ≈ C₀ + Σ_j C_j · code_j over the tile
     data/maps/NAME.f32.gz                (h, w, 3) float32 LE lat-long radiance (stage frame)
     data/maps/NAME.png                   its thumbnail
