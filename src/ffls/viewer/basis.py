@@ -10,8 +10,8 @@ shader sums the planes per pixel.
 
 Tiles (local bases): the image is cut into a grid of tiles and each tile has its own basis, the
 truncated SVD of the 3N × P_t matrix of its pixels.  A shadow, a highlight or a silhouette edge is
-local, so a tile's field has far lower rank than the whole image's (on the demo capture, 16 planes
-a pixel in 80 tiles give 1.0 % against 3.4 % for 32 global planes; ``docs/benchmarks.md``).  The
+local, so a tile's field has far lower rank than the whole image's (on the demo capture, 12 planes
+a pixel in 80 tiles give 1.04 % against 3.95 % for 32 global planes; ``docs/benchmarks.md``).  The
 planes are shared out among the tiles by their singular values: the Frobenius error of the field is
 ``Σ_t Σ_{j > K_t} λ_tj`` (λ the squared singular values), so adding planes where λ_tj per pixel is
 largest, four at a time (one RGBA texel), is the greedy optimum of a separable convex
@@ -43,7 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-DEFAULT_COMPONENTS = 16  # planes per pixel on average (the shader's cost)
+DEFAULT_COMPONENTS = 12  # planes per pixel on average (the shader's cost)
 DEFAULT_TILES = 80       # tiles in the grid (about; the page's per-frame cost is ∝ tiles · K)
 MAX_TILE_PLANES = 64     # planes of one tile at most
 DEFAULT_MAX_PIXELS = 1_000_000
