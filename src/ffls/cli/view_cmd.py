@@ -20,7 +20,7 @@ def _positive(text: str) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from ffls.viewer.basis import BITS, DEFAULT_COMPONENTS, DEFAULT_MAX_PIXELS
+    from ffls.viewer.basis import BITS, DEFAULT_COMPONENTS, DEFAULT_MAX_PIXELS, DEFAULT_TILES
 
     p = common.add_subcommand(
         sub, "view", help="relight the capture live in the browser (local server or static "
@@ -45,7 +45,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="how a map is shared among the photos, as 'ffls relight --filter' "
                         "(default: voronoi)")
     p.add_argument("--components", type=_positive, default=DEFAULT_COMPONENTS, metavar="K",
-                   help=f"basis planes (default: {DEFAULT_COMPONENTS})")
+                   help="basis planes a pixel, on average over the tiles (default: "
+                        f"{DEFAULT_COMPONENTS})")
+    p.add_argument("--tiles", type=_positive, default=DEFAULT_TILES, metavar="N",
+                   help="about how many tiles the image is cut into, each with its own basis "
+                        f"(1: one global basis; default: {DEFAULT_TILES})")
     p.add_argument("--bits", type=int, choices=BITS, default=8,
                    help="bits per stored plane value (default: 8)")
     p.add_argument("--max-size", type=_positive, default=DEFAULT_MAX_PIXELS, metavar="PIXELS",
@@ -73,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
     capture = load_capture(args.capture)
     out = Path(args.export) if args.export else capture.root / DEFAULT_FOLDER
     options = dict(envmaps=args.envmap, layout=args.layout, lights=args.lights,
-                   components=args.components, bits=args.bits, max_pixels=args.max_size,
+                   components=args.components, bits=args.bits, tiles=args.tiles,
+                   max_pixels=args.max_size,
                    method=args.filter, domain="full" if args.full_sphere else "upper",
                    use_irradiance=not args.no_irradiance)
     key = inputs_key(capture, **options)
