@@ -203,6 +203,33 @@ def scatter_pixels(shape: tuple[int, int], rows: NDArray, cols: NDArray,
     return LinearImage(rad, sat, exposure_scale, dict(metadata or {}))
 
 
+class ScatteredPhotos(Sequence):
+    """Photos read at a few pixels (`gather_radiance`), put back in full-size images one at a
+    time, on access: (radiance (H, W, 3), saturated (H, W)) pairs.
+
+    A full-size image per photo held at once costs more than the photos: 24 zeroed 12-MP
+    images are 3.5 GB that the first write of each page must back (transparent huge pages
+    make a scattered write touch all of them) — 0.8 s a photo on the 2-core machine, where
+    one image made, used and dropped at a time costs 0.03 s.
+    """
+
+    def __init__(self, gathered: Sequence[tuple]) -> None:
+        self._gathered = list(gathered)
+
+    def __len__(self) -> int:
+        return len(self._gathered)
+
+    def __getitem__(self, index):  # noqa: ANN001 — int or slice, as a list
+        if isinstance(index, slice):
+            return ScatteredPhotos(self._gathered[index])
+        lin = scatter_pixels(*self._gathered[index])
+        return lin.radiance, lin.saturated
+
+    def take(self, indices: Sequence[int]) -> ScatteredPhotos:
+        """The photos at `indices`, still unscattered."""
+        return ScatteredPhotos([self._gathered[i] for i in indices])
+
+
 def _to_rgb(bgr: NDArray) -> NDArray:
     """BGR → RGB copy (OpenCV's, several times faster than a reversed-stride numpy copy)."""
     import cv2

@@ -341,12 +341,12 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
     for j, (rad, sat) in enumerate(photos):
         if np.asarray(rad).shape[:2] != tuple(spheres.shape):
             continue
-        lum = luminance(rad)
         for k, (sph, sp) in enumerate(zip(spheres.spheres, pixels, strict=True)):
             if kinds[k] != "matte":
                 continue
             kappa = sph.bounce if spheres.up_known else 0.0
-            f = fit_sphere_light(lum[sp.rows, sp.cols].astype(np.float64),
+            # Only the sphere's pixels: a 12-MP image read at a few thousand is zero elsewhere.
+            f = fit_sphere_light(luminance(rad[sp.rows, sp.cols]).astype(np.float64),
                                  np.asarray(sat)[sp.rows, sp.cols], sp, up, params, k, kappa,
                                  sph.center, sph.radius)
             if f.ok and np.isfinite(f.relative_rms):

@@ -615,7 +615,8 @@ def screen_spheres(
         return spheres
     if len(photos) > SCREEN_PHOTOS:
         pick = np.linspace(0, len(photos) - 1, SCREEN_PHOTOS).round().astype(int)
-        photos = [photos[i] for i in sorted(set(pick.tolist()))]
+        keep = sorted(set(pick.tolist()))
+        photos = photos.take(keep) if hasattr(photos, "take") else [photos[i] for i in keep]
     pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
     # Before calibration the silhouettes' centres are a pixel off here and there, so a fixed
     # poor-fit share set on calibrated renders calls sound spheres poor; the fits are first run

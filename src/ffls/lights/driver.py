@@ -225,7 +225,7 @@ def prepare_spheres(
     """
     from ffls.files import remove_stale_temporaries, write_json_atomic
     from ffls.imaging.linear import reference_exposure
-    from ffls.imaging.windows import load_radiance_windows, scatter_pixels
+    from ffls.imaging.windows import ScatteredPhotos, load_radiance_windows
 
     params = params or params_for_capture(capture)
     remove_stale_temporaries(capture.cache_dir / "lights")  # left by a killed run
@@ -262,12 +262,12 @@ def prepare_spheres(
         # With a margin: the calibration moves centres, and a pixel it then needs but that
         # was not read would be taken for a black one.
         rows, cols = spheres.read_pixels(grow_px=2.0)
-        # Decoding is the cost: `jobs` processes, each sending back only these pixels.
-        for got in _gather_photos([paths[p] for p in pick], rows, cols,
-                                  capture.camera.response, reference, jobs):
-            if got is not None and tuple(got[0]) == tuple(spheres.shape):
-                lin = scatter_pixels(*got)
-                photos.append((lin.radiance, lin.saturated))
+        # Decoding is the cost: `jobs` processes, each sending back only these pixels, kept
+        # as such and put in full-size images one at a time (`ScatteredPhotos`).
+        photos = ScatteredPhotos([
+            got for got in _gather_photos([paths[p] for p in pick], rows, cols,
+                                          capture.camera.response, reference, jobs)
+            if got is not None and tuple(got[0]) == tuple(spheres.shape)])
     else:
         windows = sphere_windows(spheres, reach=1.6)
         for p in pick:
