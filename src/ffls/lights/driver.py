@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from ffls.cache import read_cached, stamp_line
+from ffls.display import luminance
 from ffls.errors import CaptureError, FflsError
 from ffls.lights.calibration import calibrate_spheres
 from ffls.lights.detect import (
@@ -69,7 +70,7 @@ def estimate_photo_light(
         exposure (`ffls.imaging.linear.reference_exposure` of its sphere photos), so that photos
         shot at other settings give irradiance in the same units.
     """
-    from ffls.imaging.windows import load_radiance_pixels, load_radiance_windows
+    from ffls.imaging.windows import gather_radiance, load_radiance_windows
     from ffls.lights.glossy import sphere_kinds
 
     params = params or params_for_capture(capture)
@@ -80,26 +81,42 @@ def estimate_photo_light(
     try:
         # Only the spheres' pixels are linearised (issue 10: a 12-MP photo's float conversion
         # costs several times its decoding, and the fit reads a few thousand pixels of it).
+        at_pixels = None
         if "glossy" in sphere_kinds(spheres, params):
             # A highlight may sit anywhere on a glossy sphere, grazing rim included: read the
             # whole discs, not only the pixels the shading fit uses.
             linear = load_radiance_windows(path, sphere_windows(spheres), capture.camera.response,
                                            reference_exposure)
+            metadata = linear.metadata
         else:
             rows, cols = pixel_union(pixels)
-            linear = load_radiance_pixels(path, rows, cols, capture.camera.response,
-                                          reference_exposure)
+            shape, r, _, rgb, clipped, _, metadata = gather_radiance(
+                path, rows, cols, capture.camera.response, reference_exposure)
+            if tuple(shape) != tuple(spheres.shape) or len(r) != len(rows):
+                return _rejected(name, f"photo is {shape[1]}×{shape[0]} px but the spheres "
+                                 f"were found in {spheres.shape[1]}×{spheres.shape[0]} px "
+                                 "photos")
+            # The pixels come back in `pixel_union`'s order: each sphere's in turn (no
+            # full-size image is made: that costs a fifth of a 12-MP photo's decoding).
+            cuts = np.cumsum([len(sp) for sp in pixels])[:-1]
+            at_pixels = ([luminance(v).astype(np.float64) for v in np.split(rgb, cuts)],
+                         np.split(np.asarray(clipped, dtype=bool), cuts))
     except FflsError as exc:
         return _rejected(name, f"cannot read the photo ({getattr(exc, 'problem', exc)})")
     except (OSError, ValueError) as exc:
         return _rejected(name, f"cannot read the photo ({exc})")
-    rad = linear.radiance  # non-finite values are NaN already (load_radiance_windows)
     try:
-        entry = estimate_light(rad, linear.saturated, spheres, pixels, params, image=name)
+        if at_pixels is not None:
+            entry = estimate_light(None, None, spheres, pixels, params, image=name,
+                                   at_pixels=at_pixels)
+        else:
+            # Non-finite values are NaN already (load_radiance_windows).
+            entry = estimate_light(linear.radiance, linear.saturated, spheres, pixels, params,
+                                   image=name)
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
-    fmt = photo_format(linear.metadata)
+    fmt = photo_format(metadata)
     if fmt is not None:
         entry.extra["photo_format"] = fmt
     return entry

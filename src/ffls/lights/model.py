@@ -654,6 +654,7 @@ def estimate_light(
     pixels: Sequence[SpherePixels],
     params: LightsParams = LightsParams(),
     image: str = "",
+    at_pixels: tuple[Sequence[NDArray], Sequence[NDArray]] | None = None,
 ) -> LightEntry:
     """The light of one photo from its linear radiance (no file access).
 
@@ -662,6 +663,10 @@ def estimate_light(
     radiance : (H, W, 3) float — linear; saturated : (H, W) bool.
     spheres : SpheresResult — geometry and stage frame; pixels : its `SpheresResult.pixels`.
     image : str — the photo's name for the entry.
+    at_pixels : (values, saturated), optional — instead of `radiance` and `saturated` (then
+        None): per sphere, the linear luminance (Mₖ,) and clipping (Mₖ,) at ``pixels[k]``'s
+        pixels, as read from the photo (`ffls.lights.driver.estimate_photo_light`: no
+        full-size image is made).  Matte spheres only.
 
     Returns
     -------
@@ -671,22 +676,30 @@ def estimate_light(
     stage = spheres.stage
     K = len(spheres.spheres)
     min_spheres = params.min_spheres or min(2, K)
-    rad = np.asarray(radiance)
-    if rad.ndim != 3 or rad.shape[:2] != tuple(spheres.shape):
-        return _rejected(image, f"photo is {rad.shape[1]}×{rad.shape[0]} px but the spheres "
-                         f"were found in {spheres.shape[1]}×{spheres.shape[0]} px photos")
-    sat = np.asarray(saturated, dtype=bool)
     up = stage.axes_camera[2]
-    # Only the spheres' pixels: a 12-megapixel photo read in windows is zero elsewhere.
-    values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
-    sats = [sat[sp.rows, sp.cols] for sp in pixels]
+    kinds = sphere_kinds(spheres, params)
+    if at_pixels is not None:
+        if "glossy" in kinds:
+            raise ValueError("a glossy sphere's highlight needs the photo's whole discs")
+        rad = sat = None
+        values = [np.asarray(v, dtype=np.float64) for v in at_pixels[0]]
+        sats = [np.asarray(q, dtype=bool) for q in at_pixels[1]]
+    else:
+        rad = np.asarray(radiance)
+        if rad.ndim != 3 or rad.shape[:2] != tuple(spheres.shape):
+            return _rejected(image, f"photo is {rad.shape[1]}×{rad.shape[0]} px but the "
+                             f"spheres were found in {spheres.shape[1]}×{spheres.shape[0]} "
+                             "px photos")
+        sat = np.asarray(saturated, dtype=bool)
+        # Only the spheres' pixels: a 12-megapixel photo read in windows is zero elsewhere.
+        values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
+        sats = [sat[sp.rows, sp.cols] for sp in pixels]
     kappa = np.array([s.bounce if spheres.up_known else 0.0 for s in spheres.spheres])
     shapes = BounceShapes()  # the bounce integrals of this photo, shared by its fits
     fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius,
                              bounce_shapes=shapes)
             for k, (v, s, sp, sph) in enumerate(zip(values, sats, pixels, spheres.spheres,
                                                     strict=True))]
-    kinds = sphere_kinds(spheres, params)
     if "glossy" in kinds:
         fits = _glossy_fits(np.nan_to_num(luminance(rad)), sat, spheres, fits, kinds, params)
     centers = np.array([s.center for s in spheres.spheres])
