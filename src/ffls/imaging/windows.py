@@ -135,32 +135,6 @@ def load_luminance_windows(
     return out
 
 
-def load_radiance_pixels(
-    path: str | os.PathLike[str],
-    rows: NDArray[np.intp],
-    cols: NDArray[np.intp],
-    response="linear",
-    reference_exposure: Exposure | None = None,
-) -> LinearImage:
-    """A photo as linear radiance at the pixels (`rows`, `cols`) only (zero elsewhere), full size.
-
-    What the light fits read of a photo is each sphere's pixel set (`SpherePixels`, thinned to
-    a few thousand on a large sphere); these are gathered from the decoded file, linearised,
-    saturation-tested and scaled alone, and put back in place in a full-size image.
-
-    Parameters
-    ----------
-    rows, cols : (N,) int — pixel indices (v, u); out-of-image ones are ignored.
-    response, reference_exposure : as `ffls.imaging.linear.load_radiance`.
-
-    Returns
-    -------
-    LinearImage — ``radiance`` (H, W, 3) float32 (NaN for non-finite values),
-    ``saturated`` (H, W) bool.
-    """
-    return scatter_pixels(*gather_radiance(path, rows, cols, response, reference_exposure))
-
-
 def gather_radiance(
     path: str | os.PathLike[str],
     rows: NDArray[np.intp],
@@ -170,7 +144,12 @@ def gather_radiance(
 ) -> tuple[tuple[int, int], NDArray, NDArray, NDArray[np.float32], NDArray[np.bool_], float, dict]:
     """The linear radiance of a photo at (`rows`, `cols`) only, compact (what a worker process
     sends back): ``(shape, rows, cols, radiance (N, 3), saturated (N,), exposure_scale,
-    metadata)``, out-of-image pixels dropped; `scatter_pixels` makes it a `LinearImage`."""
+    metadata)``, out-of-image pixels dropped; `scatter_pixels` makes it a `LinearImage`.
+
+    What the light fits read of a photo is each sphere's pixel set (`SpherePixels`, thinned to
+    a few thousand on a large sphere); these are gathered from the decoded file, linearised,
+    saturation-tested and scaled alone.
+    """
     decoded, bgr = _decode_as_stored(Path(path))
     h, w = decoded.shape
     r = np.asarray(rows, dtype=np.intp).ravel()
@@ -219,15 +198,9 @@ class ScatteredPhotos(Sequence):
     def __len__(self) -> int:
         return len(self._gathered)
 
-    def __getitem__(self, index):  # noqa: ANN001 — int or slice, as a list
-        if isinstance(index, slice):
-            return ScatteredPhotos(self._gathered[index])
+    def __getitem__(self, index: int) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
         lin = scatter_pixels(*self._gathered[index])
         return lin.radiance, lin.saturated
-
-    def take(self, indices: Sequence[int]) -> ScatteredPhotos:
-        """The photos at `indices`, still unscattered."""
-        return ScatteredPhotos([self._gathered[i] for i in indices])
 
 
 def _to_rgb(bgr: NDArray) -> NDArray:

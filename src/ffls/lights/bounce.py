@@ -87,23 +87,22 @@ class BounceShapes:
     The shadow part moves with the light, but over a fraction of a degree (the single-sphere
     fit, the joint fit and its second pass of one photo) it moves the bounce by a few 10⁻⁴ of
     itself, far below the bounce's own model error; the integral is the light fits' largest
-    cost at 12 MP.  One instance per photo: entries are keyed by the `SpherePixels` object.
+    cost at 12 MP.  One instance per photo (a handful of spheres, a few lights each).
     """
 
     def __init__(self, tol_deg: float = 0.25) -> None:
         self.cos_tol = float(np.cos(np.radians(tol_deg)))
-        self._entries: dict[int, list[tuple[FloatArray, FloatArray, SpherePixels]]] = {}
+        self._known: list[tuple[SpherePixels, FloatArray, FloatArray]] = []
 
-    def get(self, sp: SpherePixels, up: NDArray, center: NDArray, radius: float,
+    def get(self, sp: SpherePixels, up: NDArray, center: NDArray | None, radius: float | None,
             light: NDArray | None) -> FloatArray:
         """`bounce_factor(sp, up, center, radius, light)`, reused when already known."""
-        if light is None:
+        if light is None or center is None or radius is None:
             return bounce_factor(sp, up)
         L = normalize(np.asarray(light, dtype=np.float64))
-        known = self._entries.setdefault(id(sp), [])
-        for L0, F, held in known:
+        for held, L0, F in self._known:
             if held is sp and float(L0 @ L) >= self.cos_tol:
                 return F
         F = bounce_factor(sp, up, center, radius, L)
-        known.append((L, F, sp))  # the reference keeps `id(sp)` from being reused
+        self._known.append((sp, L, F))
         return F

@@ -16,13 +16,12 @@ from numpy.typing import NDArray
 
 from ffls.conventions import normalize
 from ffls.display import luminance
+from ffls.lights.bounce import _tangent_basis, bounce_factor
 from ffls.lights.glossy import sphere_kinds
 from ffls.lights.model import (
     FloatArray,
     LightsParams,
     _rejected,
-    _tangent_basis,
-    bounce_factor,
     estimate_light,
     fit_sphere_light,
 )
@@ -281,10 +280,7 @@ def calibrate_spheres(
                 # 2.0 %); beyond twice the limit κ soaks up whatever the model lacks (a room's
                 # light: residual 8 %, κ 0.3–0.5, directions 8° off) and stays as it was.
                 keep_kappa = np.isfinite(kappa) and rel <= 2 * params.calibration_max_rms
-                new_spheres.append(Sphere(sph.center, sph.radius, sph.circle_px,
-                                          sph.edge_residual_px, sph.edge_points,
-                                          sph.silhouette_center,
-                                          kappa if keep_kappa else sph.bounce, sph.excluded))
+                new_spheres.append(replace(sph, bounce=kappa) if keep_kappa else sph)
                 rms[k] = float(rel)
                 failed[k] = (f"shading residual {100 * rel:.1f} % of the scale: the silhouette "
                              "centre is kept")

@@ -613,22 +613,22 @@ def screen_spheres(
     k = len(spheres.spheres)
     if spheres.hinted or k < 2 or len(photos) < 3:
         return spheres
-    if len(photos) > SCREEN_PHOTOS:
-        pick = np.linspace(0, len(photos) - 1, SCREEN_PHOTOS).round().astype(int)
-        keep = sorted(set(pick.tolist()))
-        photos = photos.take(keep) if hasattr(photos, "take") else [photos[i] for i in keep]
+    # Indices, not a list of the photos: a photo may be made on access (`ScatteredPhotos`).
+    keep = sorted(set(np.linspace(0, len(photos) - 1, min(len(photos), SCREEN_PHOTOS))
+                      .round().astype(int).tolist()))
     pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
     # Before calibration the silhouettes' centres are a pixel off here and there, so a fixed
     # poor-fit share set on calibrated renders calls sound spheres poor; the fits are first run
     # with no RMS limit (the disagreement test still drops gross misfits) and judged below by
     # the residuals of all candidates pooled over these photos.
     loose = replace(params, max_relative_rms=np.inf)
-    used = np.zeros((len(photos), k), dtype=bool)
-    rms = np.full((len(photos), k), np.nan)
-    reached = np.ones((len(photos), k), dtype=bool)
-    chroma = np.full((len(photos), k, 2), np.nan)
-    valid = np.zeros(len(photos), dtype=bool)
-    for j, (rad, sat) in enumerate(photos):
+    used = np.zeros((len(keep), k), dtype=bool)
+    rms = np.full((len(keep), k), np.nan)
+    reached = np.ones((len(keep), k), dtype=bool)
+    chroma = np.full((len(keep), k, 2), np.nan)
+    valid = np.zeros(len(keep), dtype=bool)
+    for j, photo in enumerate(keep):
+        rad, sat = photos[photo]
         try:
             e = estimate_light(rad, sat, spheres, pixels, loose)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):

@@ -36,7 +36,13 @@ from ffls.lights.lightsfile import (
     SphereRecord,
     entry_from_dict,
 )
-from ffls.lights.model import LIGHTS_VERSION, LightsParams, _rejected, estimate_light
+from ffls.lights.model import (
+    LIGHTS_VERSION,
+    LightsParams,
+    _rejected,
+    estimate_light,
+    size_mismatch,
+)
 from ffls.lights.spheres import (
     SpherePixels,
     SpheresResult,
@@ -93,9 +99,7 @@ def estimate_photo_light(
             shape, r, _, rgb, clipped, _, metadata = gather_radiance(
                 path, rows, cols, capture.camera.response, reference_exposure)
             if tuple(shape) != tuple(spheres.shape) or len(r) != len(rows):
-                return _rejected(name, f"photo is {shape[1]}×{shape[0]} px but the spheres "
-                                 f"were found in {spheres.shape[1]}×{spheres.shape[0]} px "
-                                 "photos")
+                return size_mismatch(name, shape, spheres)
             # The pixels come back in `pixel_union`'s order: each sphere's in turn (no
             # full-size image is made: that costs a fifth of a 12-MP photo's decoding).
             cuts = np.cumsum([len(sp) for sp in pixels])[:-1]

@@ -54,7 +54,7 @@ from numpy.typing import NDArray
 
 from ffls.conventions import angle_between_deg, normalize
 from ffls.display import luminance
-from ffls.lights.bounce import BounceShapes, _tangent_basis, bounce_factor
+from ffls.lights.bounce import BounceShapes, _tangent_basis
 from ffls.lights.glossy import glossy_highlights, sphere_kinds
 from ffls.lights.lightsfile import (
     STATUS_OK,
@@ -287,10 +287,8 @@ def fit_sphere_light(
     up = np.asarray(up_camera, dtype=np.float64)
     kappa = float(bounce) if params.bounce else 0.0
     shadow_light = g0 / np.linalg.norm(g0) if kappa and params.bounce_shadow else None
-    if bounce_shapes is not None and shadow_light is not None and center is not None:
-        Fg = bounce_shapes.get(sp, up, center, radius, shadow_light)[good]
-    else:
-        Fg = bounce_factor(sp, up, center, radius, shadow_light)[good]
+    shapes = bounce_shapes if bounce_shapes is not None else BounceShapes(tol_deg=0.0)
+    Fg = shapes.get(sp, up, center, radius, shadow_light)[good]
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -687,9 +685,7 @@ def estimate_light(
     else:
         rad = np.asarray(radiance)
         if rad.ndim != 3 or rad.shape[:2] != tuple(spheres.shape):
-            return _rejected(image, f"photo is {rad.shape[1]}×{rad.shape[0]} px but the "
-                             f"spheres were found in {spheres.shape[1]}×{spheres.shape[0]} "
-                             "px photos")
+            return size_mismatch(image, rad.shape[:2], spheres)
         sat = np.asarray(saturated, dtype=bool)
         # Only the spheres' pixels: a 12-megapixel photo read in windows is zero elsewhere.
         values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
@@ -962,6 +958,12 @@ def _per_sphere(fits: Sequence[SphereFit], stage, disagreement: NDArray) -> list
                                    else [float(x) for x in f.highlight_px])
         out.append(row)
     return out
+
+
+def size_mismatch(image: str, shape: Sequence[int], spheres: SpheresResult) -> LightEntry:
+    """The rejected entry of a photo of (H, W) `shape` that is not the spheres' size."""
+    return _rejected(image, f"photo is {shape[1]}×{shape[0]} px but the spheres were found in "
+                     f"{spheres.shape[1]}×{spheres.shape[0]} px photos")
 
 
 def _rejected(image: str, reason: str, per_sphere: list | None = None,

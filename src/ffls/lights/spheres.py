@@ -493,12 +493,13 @@ def _disc_lattice(u0: float, v0: float, r0: float, shape: tuple[int, int], max_p
 
 def sphere_read_pixels(
     center: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
-    shape: tuple[int, int], footprint: Footprint | None = None, max_pixels: int = 6000,
+    shape: tuple[int, int], max_pixels: int = 6000,
     excluded: Sequence[tuple[int, int]] = (), one_ray_from_px: float = 64.0,
     max_pixels_one_ray: int = 1000, grow_px: float = 2.0,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """(rows, cols) a fit must read so that `sphere_pixels` of this sphere moved by up to
-    `grow_px` pixels finds every pixel it needs (the shading calibration moves centres)."""
+    `grow_px` pixels finds every pixel it needs (the shading calibration moves centres); the
+    same thinning as `sphere_pixels` (its defaults), on the same image-anchored lattice."""
     u0, v0, r0 = outline_circle(np.asarray(center, dtype=np.float64), radius, K, distortion)
     if r0 >= one_ray_from_px:
         max_pixels = min(max_pixels, max_pixels_one_ray)
