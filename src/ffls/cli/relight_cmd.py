@@ -15,6 +15,8 @@ LDR = (".png", ".jpg", ".jpeg")
 FILTERS = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh", "kriging", "robust-ptm",
            "robust-hsh")
 DEFAULT_DIRECTION = "kriging"
+# Filters that give one light's image but no weights for a whole map.
+DIRECTION_ONLY = ("kriging", "robust-ptm", "robust-hsh")
 IMAGE_SUFFIXES = (".exr", ".hdr", ".pic", ".pfm", *LDR)
 
 
@@ -145,12 +147,11 @@ def _run(args: argparse.Namespace) -> int:
         return _run_directions(args, capture, lp_lights)
     if args.filter is None:
         args.filter = "voronoi"
-    if args.filter.startswith("robust-"):
-        raise UsageError(f"--filter {args.filter} fits every pixel on its own; maps need a "
-                         "filter linear in the photos (voronoi, linear, idw, rbf, ptm, hsh)")
-    if args.filter == "kriging":
-        raise UsageError("--filter kriging serves --direction; maps take voronoi, linear, idw, "
-                         "rbf, ptm or hsh")
+    if args.filter in DIRECTION_ONLY:
+        why = ("fits every pixel on its own" if args.filter.startswith("robust-")
+               else "serves --direction only")
+        raise UsageError(f"--filter {args.filter} {why}; maps take "
+                         f"{', '.join(f for f in FILTERS if f not in DIRECTION_ONLY)}")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         envs = [load_envmap(m, args.layout, args.rotate, args.exposure) for m in args.envmap]
