@@ -26,12 +26,11 @@ from ffls.imaging.windows import reduced_factor
 from ffls.lights.spheres import (
     SPHERES_VERSION,
     SpheresResult,
-    _fit_circle,
     _sample,
     fit_sphere,
     frame_centers,
     plane_defined,
-    radial_edges,
+    refine_circle,
 )
 from ffls.progress import ProgressCallback
 
@@ -282,21 +281,6 @@ def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_sc
 # How much the spheres' image radii may differ (their distances from the camera): a 24 mm lens
 # at 0.6 m sees the near spheres of a stage 2.05× the size of the far ones.
 SIZE_RANGE = 3.0
-
-
-def refine_circle(image: NDArray, circle: Sequence[float],
-                  iterations: int = 3) -> tuple[float, float, float] | None:
-    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit)."""
-    u, v, r = (float(x) for x in circle)
-    for _ in range(iterations):
-        pts, _ = radial_edges(image, (u, v, r))
-        if len(pts) < 12:
-            return None
-        u, v, r = _fit_circle(pts)
-        if not (np.isfinite(r) and r > 1.0):
-            return None
-    return u, v, r
-
 
 
 # Where the centres of the spheres may lie off their common plane, beyond what the silhouettes'
@@ -974,6 +958,11 @@ def detect_spheres_for_capture(
                 pass
 
     reference = reference_exposure(paths)
+    if _glossy_without_hints(capture):
+        result = _detect_glossy(capture, paths, reference, max_photos, progress)
+        if cache_file is not None:
+            _write_detection(cache_file, result.percentile, result)
+        return limit_spheres(result, count, capture.stage.origin, capture.stage.up)
     shape = _photo_shape(paths)
     # Detection needs ~500 px across (Hough costs seconds per attempt on 1000 px); spheres of
     # 20 px radius in a 4000 px photo are 2.5 px there, below Hough's 3 px: photos that small
@@ -1005,13 +994,162 @@ def detect_spheres_for_capture(
             problem = exc.problem
         raise CaptureError(problem, capture.root) from None
     if cache_file is not None:
-        from ffls.files import atomic_path, write_json_atomic
-
-        with atomic_path(cache_file.with_suffix(".npy")) as tmp:
-            with open(tmp, "wb") as fh:
-                np.save(fh, np.asarray(pct, dtype=np.float32))
-        write_json_atomic(cache_file, result.to_dict())
+        _write_detection(cache_file, pct, result)
     return limit_spheres(result, count, capture.stage.origin, capture.stage.up)
+
+
+def _write_detection(cache_file: Path, image: NDArray, result: SpheresResult) -> None:
+    """The detection cache: the result (JSON) and the image it was found in (.npy)."""
+    from ffls.files import atomic_path, write_json_atomic
+
+    with atomic_path(cache_file.with_suffix(".npy")) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.asarray(image, dtype=np.float32))
+    write_json_atomic(cache_file, result.to_dict())
+
+
+def _glossy_without_hints(capture) -> bool:
+    """``[spheres] kind = "glossy"`` and no circle hints: `ffls.lights.glossy_detect` finds
+    them (a mixed set, ``kinds``, needs hints)."""
+    return (getattr(capture.spheres, "kind", "matte") == "glossy"
+            and not capture.spheres.circles)
+
+
+def detect_glossy_spheres(
+    stack: NDArray, radius: float, K: ArrayLike, distortion: ArrayLike | None = None,
+    stage_origin: ArrayLike | None = None, stage_up: ArrayLike | None = None,
+    coplanar: bool = True,
+):
+    """Find glossy spheres without hints and fit their centres (`ffls.lights.glossy_detect`).
+
+    Candidates by their highlights and outline (`glossy_candidates`); each fitted by eq. (1)
+    on `log_max_image` (`ffls.lights.spheres.fit_sphere`); with `coplanar`, a candidate whose
+    centre is off the plane of the others' is not a sphere
+    (`ffls.lights.detect.coplanar_evidence`, as for matte spheres).  The silhouette's residual
+    is no evidence here (a glossy outline is ragged where it reflects what is behind it).  The
+    kept centres are then refined from the highlights and the shadows
+    (`refine_glossy_centres`).
+
+    Parameters
+    ----------
+    stack : (N, H, W) float — the photos' linear luminance (all of them, or an even spread).
+    radius : capture units; K, distortion : the camera; stage_origin, stage_up, coplanar : as
+        `ffls.lights.detect.detect_spheres`.
+
+    Returns
+    -------
+    SpheresResult — ``percentile`` is the log-maximum image; each kept sphere's candidate
+    record carries ``"glossy_refinement"`` (the fit's figures, `refine_glossy_centres`).
+
+    Raises
+    ------
+    CaptureError
+        No glossy sphere found or none could be fitted.
+    """
+    from ffls.lights.glossy_detect import (
+        glossy_candidates,
+        glossy_silhouette,
+        jsonable,
+        refine_glossy_centres,
+    )
+    from ffls.lights.spheres import Sphere, outline_circle
+
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    found, logmax = glossy_candidates(stack)
+    if not any(r is None for _, _, r in found):
+        raise CaptureError("no glossy spheres found in the photos (no disc holds one highlight "
+                           "per photo; give [spheres] circles hints in ffls.toml)")
+    cands = []
+    for c, score, reason in found:
+        rec = candidate_record(c, score, reason)
+        cands.append(rec)
+        if reason is not None:
+            continue
+        sph = glossy_silhouette(logmax, c, radius, K, dist)
+        if not np.all(np.isfinite(sph.center)):
+            rec["reason"] = "the silhouette fit diverged (non-finite centre)"
+            continue
+        rec["sphere_fit"] = sph
+        rec["center_camera"] = [float(x) for x in sph.center]
+    fitted = [r for r in cands if "sphere_fit" in r]
+    if coplanar and fitted:
+        on, dplane = coplanar_evidence(
+            [r["sphere_fit"].center for r in fitted], radius,
+            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up)
+        for r, ok, dd in zip(fitted, on, dplane, strict=True):
+            if np.isfinite(dd):
+                r["plane_distance_radii"] = float(dd)
+            if not ok:
+                r["reason"] = (f"its centre (eq. 1 with radius {radius:g}) is {dd:.1f} radii off "
+                               "the plane of the other spheres' centres (a round part of "
+                               "another size or height; [spheres] coplanar = false if the "
+                               "spheres stand at different heights)")
+        fitted = [r for r in fitted if r["reason"] is None]
+    if not fitted:
+        raise CaptureError("no glossy sphere's silhouette could be fitted")
+    centers = np.array([r["sphere_fit"].center for r in fitted])
+    refined, info = refine_glossy_centres(stack, centers, radius, K, dist)
+    for r, c in zip(fitted, refined, strict=True):
+        old = r["sphere_fit"]
+        r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
+                                 outline_circle(c, radius, K, dist), old.edge_residual_px,
+                                 old.edge_points)
+        r["center_camera"] = [float(v) for v in c]
+        r["glossy_refinement"] = jsonable(info)
+    return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
+                            np.asarray(logmax, dtype=np.float32))
+
+
+def _detect_glossy(capture, paths: Sequence[Path], reference, max_photos: int,
+                   progress: ProgressCallback | None) -> SpheresResult:
+    """Glossy spheres without hints (`detect_glossy_spheres`) on a
+    stack of the photos' luminance (reduced when large: its K is scaled to match, and the
+    centres are camera-frame, so they hold at full size)."""
+    from ffls.imaging.linear import load_radiance
+    from ffls.lights.glossy_detect import stack_photos
+
+    done = [0]
+
+    def load(p: Path) -> NDArray:
+        lum = luminance(load_radiance(p, capture.camera.response, reference).radiance)
+        done[0] += 1
+        if progress:
+            progress(done[0], min(len(paths), max_photos))
+        return lum
+
+    stack, factor = stack_photos(paths, load, max_photos)
+    K = np.asarray(capture.camera.K, dtype=np.float64)
+    dist = np.asarray(capture.camera.distortion, dtype=np.float64)
+    full_shape = (int(round(stack.shape[1] * factor)), int(round(stack.shape[2] * factor)))
+    if factor > 1:
+        # Pixel centres at integers: u' = (u + 0.5) / f − 0.5.
+        S = np.array([[1 / factor, 0, 0.5 / factor - 0.5], [0, 1 / factor, 0.5 / factor - 0.5],
+                      [0, 0, 1]])
+        K_small = S @ K
+    else:
+        K_small = K
+    try:
+        result = detect_glossy_spheres(stack, capture.spheres.radius, K_small, dist,
+                                       stage_origin=capture.stage.origin,
+                                       stage_up=capture.stage.up,
+                                       coplanar=getattr(capture.spheres, "coplanar", True))
+    except CaptureError as exc:
+        raise CaptureError(exc.problem, capture.root) from None
+    if factor > 1:
+        import cv2
+
+        from ffls.lights.spheres import outline_circle
+
+        result.K, result.shape = K, full_shape
+        for s in result.spheres:
+            s.circle_px = outline_circle(s.center, s.radius, K, dist)
+        for rec in result.candidates:
+            u, v, r = rec["circle_px"]
+            rec["circle_px"] = [factor * (u + 0.5) - 0.5, factor * (v + 0.5) - 0.5, factor * r]
+        result.percentile = cv2.resize(np.asarray(result.percentile, np.float32),
+                                       (full_shape[1], full_shape[0]))
+    return result
 
 
 def _photo_shape(paths: Sequence[Path]) -> tuple[int, int] | None:
@@ -1041,7 +1179,9 @@ def _detection_key(capture, paths: Iterable[Path], max_photos: int, count: int |
                          cam.response, capture.spheres.radius,
                          None if capture.spheres.circles is None else list(capture.spheres.circles),
                          capture.stage.origin, capture.stage.up, max_photos,
-                         getattr(capture.spheres, "coplanar", True)]).encode())
+                         getattr(capture.spheres, "coplanar", True),
+                         # Glossy spheres without hints are found another way.
+                         *(["glossy"] if _glossy_without_hints(capture) else [])]).encode())
     for p in paths:
         h.update(f"{stamp_line(capture.relative_name(p), p)}\n".encode())
     return h.hexdigest()

@@ -26,9 +26,15 @@ The highlight's centre is found to a fraction of a pixel:
 
 Two or more glossy spheres see a near light from different points P: their reflected rays meet at
 the light (`ffls.lights.model.triangulate`).  The angular standard error of a direction is
-2 σ_px / (r_px (N·V)), σ_px the highlight centre's error in pixels: a normal error δ/r turns the
-reflected ray by twice as much.  A glossy sphere carries no irradiance (its highlight's
-brightness depends on its unknown specular reflectance and is often clipped).
+2 σ_px / (r_px (N·V)³), σ_px the highlight centre's error in pixels: a normal error δ/r turns the
+reflected ray by twice as much, and towards the rim the error grows faster (`highlight_sigma`).
+A glossy sphere carries no irradiance (its highlight's brightness depends on its unknown specular
+reflectance and is often clipped).
+
+A highlight of a few pixels (a sharp lobe on a small sphere) is centred by the vertex of a quadric
+fitted to its logarithm (`_quadric_peak_normal`): the centroid of the pixels above half its peak
+is quantised (one pixel: ±0.5 px); on the generalisation grid's glossy stage, at the true centres,
+the per-sphere median error fell from 0.71° to 0.16°.
 """
 
 from __future__ import annotations
@@ -176,11 +182,22 @@ def highlight_candidates(
             ws = np.maximum(s[use] / cos_i - threshold / max(float(n_mean @ L0), 0.05), 0.0)
             if ws.sum() > 0:
                 n_mean = normalize(np.sum(N[use] * (ws / cos_v[use])[:, None], axis=0))
+        if not is_sat and len(member) <= SMALL_BLOB:
+            # A lobe a few pixels wide (a sharp highlight on a small sphere): its centroid is
+            # quantised to the pixels above half its peak (a single pixel: ±0.5 px, 2° on a
+            # 25 px sphere).  Its logarithm is nearly a paraboloid about the peak (a Phong or
+            # GGX lobe is Gaussian-like near the mirror point): the vertex of a quadric fitted
+            # to log s over the peak's 3 × 3 neighbourhood is its sub-pixel centre.
+            top_i = int(use[np.argmax(s[use])])
+            n_peak = _quadric_peak_normal(s, index, rows[top_i] - r0, cols[top_i] - c0,
+                                          (r0, c0), center, radius, K, distortion)
+            if n_peak is not None:
+                n_mean = n_peak
         point = np.asarray(center, dtype=np.float64) + radius * n_mean
         view = -normalize(point)
         direction = reflect(view, n_mean)
         cv = max(float(n_mean @ view), 0.05)
-        sigma = 2.0 * center_px_sigma / max(r_px * cv, 1e-300)
+        sigma = highlight_sigma(center_px_sigma, r_px, cv)
         uv = rays_to_pixels(point[None], K, distortion)[0]
         out.append(Highlight(n_mean, point, view, direction, uv, top, is_sat, len(member),
                              sigma))
@@ -188,6 +205,71 @@ def highlight_candidates(
     # reflection of the room is dimmer than the lamp.
     out.sort(key=lambda h: (not h.saturated, -h.pixels if h.saturated else -h.peak))
     return out[:max_candidates]
+
+
+def highlight_sigma(center_px_sigma: float, r_px: float, cos_view: float) -> float:
+    """Angular standard error (radians) of a highlight's direction on a sphere of image radius
+    `r_px`, the highlight seen at cos θ_v = `cos_view`.
+
+    A normal error δ/r turns the reflected ray by twice as much: 2 σ_px / r across the view.
+    Towards the rim the lobe is squeezed by cos θ_v in the image and its 3 × 3 pixels mix with
+    what is behind the sphere: measured on the generalisation grid's renders and the analytic
+    stage with the true centres, the error per sphere grows as about 1/cos³ θ_v (0.15° at
+    cos θ_v ≈ 0.9, 0.3–0.5° at 0.65, 0.4–2.6° at 0.4–0.45), not as the 1/cos θ_v of
+    foreshortening alone.
+    """
+    cv = max(float(cos_view), 0.05)
+    return 2.0 * center_px_sigma / max(r_px * cv**3, 1e-300)
+
+
+# Unsaturated highlights of at most this many pixels above half their peak take their centre
+# from a quadric fitted to the logarithm of the lobe (`_quadric_peak_normal`).
+SMALL_BLOB = 12
+
+
+def _quadric_peak_normal(s: FloatArray, index: NDArray[np.intp], gr: int, gc: int,
+                         origin: tuple[int, int], center: NDArray, radius: float, K: NDArray,
+                         distortion: NDArray | None) -> FloatArray | None:
+    """The sphere normal (3,) under the sub-pixel peak of a small highlight, or None.
+
+    log s ≈ a + b·x + c·y + d·x² + e·xy + f·y² is fitted by least squares to the 3 × 3 pixels
+    about the brightest (cell `gr`, `gc` of the grid `index`, which maps grid cells to entries
+    of `s`, −1 where none; grid cell (0, 0) is pixel (row, col) = `origin`); its vertex, when
+    it is a maximum within a pixel of the brightest, is cast as a camera ray
+    (`pixels_to_rays`, perspective) onto the sphere.  The two-dimensional form of the sub-pixel
+    peak of a sampled Gaussian (the three-point log-parabola fit; Fisher & Naidu, 1996).
+    (Fitted on the sphere — the pixels placed by their normals, where the lobe is round — it
+    did worse near the rim, where the 3 × 3 pixels mix sphere and floor: 2.3° against 1.2°.)
+    """
+    from ffls.conventions import pixels_to_rays
+    from ffls.lights.spheres import intersect_sphere
+
+    h, w = index.shape
+    if not (1 <= gr < h - 1 and 1 <= gc < w - 1):
+        return None
+    block = index[gr - 1:gr + 2, gc - 1:gc + 2].ravel()
+    if np.any(block < 0):
+        return None
+    vals = s[block]
+    if not (np.all(np.isfinite(vals)) and np.all(vals > 0)):
+        return None
+    yy, xx = np.mgrid[-1:2, -1:2]
+    x, y = xx.ravel().astype(np.float64), yy.ravel().astype(np.float64)
+    A = np.stack([np.ones(9), x, y, x * x, x * y, y * y], axis=1)
+    coef, *_ = np.linalg.lstsq(A, np.log(vals), rcond=None)
+    _, b, c, d, e, f = coef
+    H = np.array([[2 * d, e], [e, 2 * f]])
+    if not (H[0, 0] < 0 and np.linalg.det(H) > 0):
+        return None
+    dx, dy = np.linalg.solve(H, [-b, -c])
+    if not (abs(dx) <= 1.0 and abs(dy) <= 1.0):
+        return None
+    uv = np.array([[gc + origin[1] + dx, gr + origin[0] + dy]])
+    ray = pixels_to_rays(uv, K, distortion)
+    t, hit = intersect_sphere(ray, center, radius)
+    if not bool(hit[0]):
+        return None
+    return normalize(ray[0] * float(t[0]) - np.asarray(center, dtype=np.float64))
 
 
 def choose_consistent(candidates: Sequence[Sequence[Highlight]],

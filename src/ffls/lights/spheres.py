@@ -41,7 +41,8 @@ from ffls.conventions import (
 
 FloatArray = NDArray[np.float64]
 
-SPHERES_VERSION = 6  # 5: candidates, evidence; 6: blob candidates, size range, lattice
+SPHERES_VERSION = 7  # 5: candidates, evidence; 6: blob candidates, size range, lattice;
+# 7: glossy spheres found without hints, sub-pixel peaks of small highlights
 
 
 # --------------------------------------------------------------------------------------------
@@ -325,6 +326,20 @@ def _line_fit(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
     b = (y - y.mean(axis=1, keepdims=True)) @ dt / np.sum(dt * dt)
     a = y.mean(axis=1) - b * tm
     return a, b
+
+
+def refine_circle(image: NDArray, circle: Sequence[float],
+                  iterations: int = 3) -> tuple[float, float, float] | None:
+    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit)."""
+    u, v, r = (float(x) for x in circle)
+    for _ in range(iterations):
+        pts, _ = radial_edges(image, (u, v, r))
+        if len(pts) < 12:
+            return None
+        u, v, r = _fit_circle(pts)
+        if not (np.isfinite(r) and r > 1.0):
+            return None
+    return u, v, r
 
 
 # --------------------------------------------------------------------------------------------

@@ -1,0 +1,82 @@
+"""Glossy spheres without circle hints (issue 10, item 3): found by their highlights, centred by
+their highlights and their shadows on the floor (`ffls.lights.glossy_detect`)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ffls.capture.manifest import load_capture
+from ffls.conventions import angle_between_deg, pixels_to_rays, rays_to_pixels
+from ffls.display import luminance
+from ffls.imaging.codec import read_exr
+from ffls.lights.driver import estimate_capture_lights
+from ffls.lights.glossy import glossy_pixels, highlight_candidates
+from ffls.lights.glossy_detect import refine_glossy_centres
+from sphere_scene import Scene, spread_lights, write_capture
+
+# Four black glossy spheres (albedo 3 %, a sharp Phong lobe) on a grey floor: dark discs whose
+# highlights are two or three pixels across, their shadows on the floor clean steps.
+SCENE = Scene(width=320, height=240, f=1000.0, albedo=0.03, floor_albedo=0.3, specular=0.5,
+              shininess=400.0)
+
+
+@pytest.fixture(scope="module")
+def capture(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("glossy")
+    # Lights up to 60° from the zenith: one 73° from it behind the spheres (128° from the view)
+    # puts every highlight within 2 px of the rim, where its centre is off by 0.4–2.6° even at
+    # the true centres (`ffls.lights.glossy.highlight_sigma`), 0.97° for the photo.
+    truth = write_capture(folder, SCENE, spread_lights(8, seed=1, theta_max=60.0), ss=3)
+    text = (folder / "ffls.toml").read_text()
+    (folder / "ffls.toml").write_text(text.replace("[spheres]\n", '[spheres]\nkind = "glossy"\n'))
+    stack = np.stack([luminance(np.asarray(read_exr(folder / t["image"]), np.float64))
+                      for t in truth["lights"]])
+    return folder, truth, stack
+
+
+def test_small_highlights_are_centred_to_a_fraction_of_a_pixel(capture):
+    # A highlight of two or three pixels: its centroid is quantised (±0.5 px, 2.7° on a 21 px
+    # sphere); the vertex of a quadric fitted to its logarithm is not.
+    _, truth, stack = capture
+    errs = []
+    for j, t in enumerate(truth["lights"]):
+        for c in SCENE.centers_camera:
+            sp = glossy_pixels(c, SCENE.radius, SCENE.K, None, stack[j].shape)
+            y = stack[j][sp.rows, sp.cols]
+            hs = highlight_candidates(y, np.zeros(len(y), bool), sp, c, SCENE.radius, SCENE.K)
+            if hs and hs[0].normal @ hs[0].view > 0.5:
+                errs.append(angle_between_deg(hs[0].direction, t["direction_camera"]))
+    assert len(errs) >= 24
+    assert np.median(errs) < 0.25
+
+
+def test_highlights_and_shadows_pin_the_centres(capture):
+    # Start 1.5 px off across the line of sight and 2 cm too deep (what a glossy silhouette
+    # gives): the fit must come back to the true centres.
+    _, _, stack = capture
+    true = SCENE.centers_camera
+    rng = np.random.default_rng(4)
+    start = []
+    for c in true:
+        uv = rays_to_pixels(c[None], SCENE.K)[0] + rng.uniform(-1.5, 1.5, 2)
+        start.append(pixels_to_rays(uv[None], SCENE.K)[0] * (np.linalg.norm(c) + 0.02))
+    got, info = refine_glossy_centres(stack, np.array(start), SCENE.radius, SCENE.K)
+    assert "refused" not in info
+    off_px = [np.linalg.norm(rays_to_pixels(g[None], SCENE.K)[0] - rays_to_pixels(c[None],
+                                                                                  SCENE.K)[0])
+              for g, c in zip(got, true, strict=True)]
+    assert max(off_px) < 0.1
+    assert np.max(np.abs(np.linalg.norm(got, axis=1) - np.linalg.norm(true, axis=1))) < 0.002
+
+
+def test_glossy_spheres_found_without_hints_give_the_light_within_half_a_degree(capture):
+    folder, truth, _ = capture
+    data = estimate_capture_lights(load_capture(folder), jobs=1, use_cache=False)
+    assert len(data.spheres) == 4  # no sphere missed, nothing else kept
+    for s in data.spheres:
+        assert np.min(np.linalg.norm(SCENE.centers_camera - np.asarray(s.center), axis=1)) < 1e-3
+    assert all(e.ok for e in data.entries)
+    errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
+            for e, t in zip(data.entries, truth["lights"], strict=True)]
+    assert max(errs) < 0.5
