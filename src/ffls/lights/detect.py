@@ -289,11 +289,20 @@ PLANE_SLACK = 0.25
 # A silhouette whose radius is off by this many pixels (a pessimistic sub-pixel edge error)
 # moves the centre by eq. (1) along the line of sight by ‖C‖·δ/r; three of these are allowed.
 EDGE_ERROR_PX = 0.1
+# A glossy outline blends into what it reflects: its half-level edges sit a quarter to half a
+# pixel inside (eq. (1) depths 2–4 cm deep on the generalisation grid's 25–35 px spheres), up to
+# a pixel on a stage seen from 20° in 8-bit JPEG (a chrome sphere 1.0 R off the others' plane);
+# a shiny part of the object is 6 R off.
+GLOSSY_EDGE_ERROR_PX = 1.0
+# A glossy sphere's disc, as detected, is within this share of the size a sphere of the given
+# radius has at its refined centre (Hough circles of a glossy outline are a pixel or two off:
+# 6 % at 20° in JPEG); a shiny part of the object, fitted as one, was 30 % smaller.
+GLOSSY_SIZE_SHARE = 0.15
 
 
 def coplanar_evidence(
     centers: ArrayLike, radius: float, radii_px: ArrayLike, scores: ArrayLike | None = None,
-    up: ArrayLike | None = None,
+    up: ArrayLike | None = None, edge_error_px: float = EDGE_ERROR_PX,
 ) -> tuple[NDArray[np.bool_], FloatArray]:
     """Which sphere centres lie on the plane most of them share (the spheres stand on one table).
 
@@ -309,6 +318,8 @@ def coplanar_evidence(
     ----------
     centers : (K, 3) camera frame; radius : capture units; radii_px : (K,) image radii.
     scores : (K,) detection scores, optional; up : (3,) the stage's up axis, optional.
+    edge_error_px : float — the silhouette's edge error behind the depth tolerance
+        (`EDGE_ERROR_PX`; a glossy outline's is larger, `GLOSSY_EDGE_ERROR_PX`).
 
     Returns
     -------
@@ -327,7 +338,7 @@ def coplanar_evidence(
         return np.ones(k, dtype=bool), np.full(k, np.nan)
     dist_c = np.linalg.norm(C, axis=1)
     sight = C / dist_c[:, None]
-    depth_sigma = dist_c * EDGE_ERROR_PX / np.maximum(r_px, 1.0)
+    depth_sigma = dist_c * edge_error_px / np.maximum(r_px, 1.0)
     planes = []
     if up is not None:
         n = normalize(np.asarray(up, dtype=np.float64))
@@ -577,7 +588,7 @@ def screen_spheres(
     is not a sphere.  (c) With `neutral`, its rg-chromaticity under each light, compared with
     the median of the others', must stay within `MAX_CHROMA_DIFFERENCE` (median over photos).
     At most `SCREEN_PHOTOS` photos (evenly spread) are read.  Hinted spheres are kept whatever
-    the evidence.
+    the evidence; glossy spheres found without hints bring their own (`_found_glossy`).
 
     Parameters
     ----------
@@ -595,7 +606,7 @@ def screen_spheres(
 
     params = params or LightsParams()
     k = len(spheres.spheres)
-    if spheres.hinted or k < 2 or len(photos) < 3:
+    if spheres.hinted or k < 2 or len(photos) < 3 or _found_glossy(spheres):
         return spheres
     # Indices, not a list of the photos: a photo may be made on access (`ScatteredPhotos`).
     keep = sorted(set(np.linspace(0, len(photos) - 1, min(len(photos), SCREEN_PHOTOS))
@@ -679,6 +690,14 @@ def screen_spheres(
     if not reasons or len(reasons) >= k:
         return spheres
     return drop_spheres(spheres, reasons, stage_origin, stage_up)
+
+
+def _found_glossy(spheres: SpheresResult) -> bool:
+    """The spheres were found as glossy ones (`detect_glossy_spheres`): their evidence is their
+    highlights — one per photo, reflecting one light with the others' (the refinement's
+    residuals) — not a Lambertian shading nor a neutral colour (a chrome sphere shows the
+    colours around it)."""
+    return any("glossy_refinement" in r for r in spheres.candidates)
 
 
 def drop_spheres(spheres: SpheresResult, reasons: dict[int, str],
@@ -1056,7 +1075,7 @@ def detect_glossy_spheres(
 
     K = np.asarray(K, dtype=np.float64)
     dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
-    found, logmax = glossy_candidates(stack)
+    found, logmax, peaks = glossy_candidates(stack)
     if not any(r is None for _, _, r in found):
         raise CaptureError("no glossy spheres found in the photos (no disc holds one highlight "
                            "per photo; give [spheres] circles hints in ffls.toml)")
@@ -1066,39 +1085,90 @@ def detect_glossy_spheres(
         cands.append(rec)
         if reason is not None:
             continue
-        sph = glossy_silhouette(logmax, c, radius, K, dist)
+        sph = glossy_silhouette(logmax, c, radius, K, dist, peaks)
         if not np.all(np.isfinite(sph.center)):
             rec["reason"] = "the silhouette fit diverged (non-finite centre)"
             continue
         rec["sphere_fit"] = sph
         rec["center_camera"] = [float(x) for x in sph.center]
     fitted = [r for r in cands if "sphere_fit" in r]
-    if coplanar and fitted:
+
+    def plane_test(fitted: list[dict], edge_error_px: float, what: str) -> list[dict]:
         on, dplane = coplanar_evidence(
             [r["sphere_fit"].center for r in fitted], radius,
-            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up)
+            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up,
+            edge_error_px)
         for r, ok, dd in zip(fitted, on, dplane, strict=True):
             if np.isfinite(dd):
                 r["plane_distance_radii"] = float(dd)
             if not ok:
-                r["reason"] = (f"its centre (eq. 1 with radius {radius:g}) is {dd:.1f} radii off "
-                               "the plane of the other spheres' centres (a round part of "
-                               "another size or height; [spheres] coplanar = false if the "
-                               "spheres stand at different heights)")
-        fitted = [r for r in fitted if r["reason"] is None]
+                r["reason"] = (f"its centre ({what}) is {dd:.1f} radii off the plane of the "
+                               "other spheres' centres (a round part of another size or "
+                               "height; [spheres] coplanar = false if the spheres stand at "
+                               "different heights)")
+        return [r for r in fitted if r["reason"] is None]
+
+    if coplanar and fitted:
+        # Eq. (1)'s glossy depths are centimetres off: a loose test first (a shiny part of the
+        # object is metres off), the strict one on the refined centres below.
+        fitted = plane_test(fitted, GLOSSY_EDGE_ERROR_PX, f"eq. 1 with radius {radius:g}")
     if not fitted:
         raise CaptureError("no glossy sphere's silhouette could be fitted")
-    centers = np.array([r["sphere_fit"].center for r in fitted])
-    refined, info = refine_glossy_centres(stack, centers, radius, K, dist)
-    for r, c in zip(fitted, refined, strict=True):
-        old = r["sphere_fit"]
-        r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
-                                 outline_circle(c, radius, K, dist), old.edge_residual_px,
-                                 old.edge_points)
-        r["center_camera"] = [float(v) for v in c]
-        r["glossy_refinement"] = jsonable(info)
+    _depth_from_plane(fitted)
+    silhouettes = {id(r): r["sphere_fit"] for r in fitted}
+    for attempt in range(2):
+        start = np.array([silhouettes[id(r)].center for r in fitted])
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        for r, c in zip(fitted, refined, strict=True):
+            old = silhouettes[id(r)]
+            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
+                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
+                                     old.edge_points)
+            r["center_camera"] = [float(v) for v in c]
+            r["glossy_refinement"] = jsonable(info)
+        if attempt or not coplanar or "refused" in info or len(fitted) < 4:
+            break
+        # The refined centres are millimetres right: the matte spheres' strict plane test, and
+        # the size a sphere of radius R has there against the disc the candidate was found
+        # at.  A shiny part of the object pulled into the floor's plane by the fit is the
+        # wrong size there.  A candidate either drops had pulled the floor; the rest are
+        # fitted again without it.
+        for r in fitted:
+            seen = float(r["circle_px"][2])
+            there = float(r["sphere_fit"].circle_px[2])
+            if abs(there - seen) > GLOSSY_SIZE_SHARE * there:
+                r["reason"] = (f"its disc ({seen:.1f} px) is not the size of a sphere of radius "
+                               f"{radius:g} where the highlights and shadows put it "
+                               f"({there:.1f} px): a shiny part of another size")
+        kept = [r for r in fitted if r["reason"] is None]
+        if len(kept) >= 4:
+            kept = plane_test(kept, EDGE_ERROR_PX, "fitted to the highlights and shadows")
+        if len(kept) == len(fitted) or len(kept) < 3:
+            break
+        fitted = kept
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _depth_from_plane(fitted: list[dict]) -> None:
+    """A glossy sphere whose outline gave no fit (``edge_residual_px`` NaN: its centre is the
+    candidate circle's, whose radius is a pixel or two off — 15 cm of depth) is started on the
+    plane of the fitted ones' centres instead, along its line of sight: they stand on one
+    table.  Needs three fitted centres not in a line."""
+    good = [r["sphere_fit"].center for r in fitted if np.isfinite(r["sphere_fit"].edge_residual_px)]
+    if len(good) < 3 or not plane_defined(good):
+        return
+    P = np.array(good)
+    m = P.mean(axis=0)
+    n = np.linalg.svd(P - m)[2][2]
+    for r in fitted:
+        s = r["sphere_fit"]
+        if np.isfinite(s.edge_residual_px):
+            continue
+        sight = normalize(np.asarray(s.center, dtype=np.float64))
+        if abs(float(sight @ n)) < 0.05:
+            continue  # the plane seen edge-on fixes no depth
+        s.center = sight * float(n @ m) / float(sight @ n)
 
 
 def _detect_glossy(capture, paths: Sequence[Path], reference, max_photos: int,

@@ -149,7 +149,7 @@ def _hough(image: NDArray, min_radius: float, max_radius: float
 
 def glossy_candidates(
     stack: NDArray, min_radius: float = 4.0, max_radius: float | None = None,
-) -> tuple[list[tuple[tuple[float, float, float], float, str | None]], FloatArray]:
+) -> tuple[list[tuple[tuple[float, float, float], float, str | None]], FloatArray, FloatArray]:
     """Candidate glossy spheres of a capture, best first, each with the reason it is not one.
 
     Circles come from Hough on `log_max_image` (refined to its sub-pixel edges); each is
@@ -167,6 +167,7 @@ def glossy_candidates(
     -------
     candidates : list of (circle (u, v, r) pixels, score, reason or None).
     log_max : (H, W) float — the image the circles were found in.
+    peaks : (P, 2) float — every photo's highlight peaks (u, v), pooled.
     """
     from ffls.lights.spheres import refine_circle
 
@@ -184,8 +185,9 @@ def glossy_candidates(
             c = rc
         if min_radius <= c[2] <= max_radius:
             circles.append(c)
+    pooled = np.concatenate(peaks) if peaks else np.zeros((0, 2))
     if not circles:
-        return [], logmax
+        return [], logmax, pooled
 
     def inside(c, p):
         return np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) < 0.95 * c[2]
@@ -217,7 +219,7 @@ def glossy_candidates(
             reason = (f"a less clean disc than the spheres (outline seen in {support[i]:.0%} of "
                       f"its directions, the best candidate {best_support:.0%})")
         out.append((tuple(float(x) for x in c), float(score[i]), reason))
-    return out, logmax
+    return out, logmax, pooled
 
 
 # --------------------------------------------------------------------------------------------
@@ -277,11 +279,12 @@ def shadow_outline(center: FloatArray, radius: float, light: FloatArray, n: Floa
 
 
 def shadow_edges(image: NDArray, centers: FloatArray, k: int, radius: float, light: FloatArray,
-                 n: FloatArray, d: float, K: NDArray, distortion: NDArray | None
-                 ) -> FloatArray:
+                 n: FloatArray, d: float, K: NDArray, distortion: NDArray | None,
+                 reach_px: float = 3.5) -> FloatArray:
     """Sub-pixel points (P, 2) of sphere `k`'s shadow edge in one photo (`radial_edges` along
     rays from the shadow's centre through its predicted outline), where the floor there is in
-    view: inside the image, off every sphere's disc (with a 2 px margin)."""
+    view: inside the image, off every sphere's disc (with a 2 px margin beyond the profile's
+    reach `reach_px`)."""
     from ffls.lights.spheres import outline_circle, radial_edges
 
     got = shadow_outline(centers[k], radius, light, n, d)
@@ -293,17 +296,18 @@ def shadow_edges(image: NDArray, centers: FloatArray, k: int, radius: float, lig
     pts = rays_to_pixels(X, K, distortion)
     c0 = rays_to_pixels(x0[None], K, distortion)[0]
     h, w = image.shape
-    ok = (pts[:, 0] > 4) & (pts[:, 0] < w - 5) & (pts[:, 1] > 4) & (pts[:, 1] < h - 5)
+    m = reach_px + 1.0
+    ok = (pts[:, 0] > m) & (pts[:, 0] < w - 1 - m) & (pts[:, 1] > m) & (pts[:, 1] < h - 1 - m)
     for c in centers:
         u, v, r = outline_circle(c, radius, K, distortion)
-        ok &= np.hypot(pts[:, 0] - u, pts[:, 1] - v) > r + 2.0 + 3.5
+        ok &= np.hypot(pts[:, 0] - u, pts[:, 1] - v) > r + 2.0 + reach_px
     if ok.sum() < 10:
         return np.zeros((0, 2))
     r_mean = float(np.mean(np.linalg.norm(pts - c0, axis=1)))
     if not r_mean > 3.0:
         return np.zeros((0, 2))
     got_pts, _ = radial_edges(image, (c0[0], c0[1], r_mean), center_px=c0, outline=pts[ok],
-                              half_width=3.5, max_rim_falloff=np.inf)
+                              half_width=reach_px, max_rim_falloff=np.inf)
     return got_pts
 
 
@@ -438,16 +442,24 @@ def refine_glossy_centres(
         return np.concatenate(res)
 
     x = np.concatenate([C0.ravel(), np.zeros(2 * len(photos))])
+    # The robust loss makes a far-off minimum cheap: each round moves a centre by at most two
+    # radii (a light by 0.5 rad) from where the round starts.  (Eq. (1)'s glossy depths can be
+    # 2.3 R off: a box of 2 R about them kept a black sphere 17 mm deep, and the others with it.)
+    step = np.concatenate([np.full(3 * k_n, 2.0 * radius), np.full(2 * len(photos), 0.5)])
     sh_rays = np.zeros((0, 3))
     sh_j = sh_k = np.zeros(0, dtype=int)
     sh_sig = np.zeros(0)
-    for _ in range(max(1, rounds)):
+    # The first rounds read the shadows' edges over a longer reach: eq. (1)'s glossy centres
+    # put a predicted shadow pixels off its edge (stage seen from 20°: centres 2 px and 14 cm
+    # off ended 1–2 cm off with a 3.5 px reach from the start).
+    reaches = [10.0, 6.0] + [3.5] * max(1, rounds)
+    for reach in reaches:
         C, L = unpack(x)
         n, dd = floor_plane(C, radius)
         rays, js, ks, sig = [], [], [], []
         for j in photos:
             for k in range(k_n):
-                pts = shadow_edges(stack[j], C, k, radius, L[pj[j]], n, dd, K, dist)
+                pts = shadow_edges(stack[j], C, k, radius, L[pj[j]], n, dd, K, dist, reach)
                 if len(pts) < 8:
                     continue
                 r = pixels_to_rays(pts, K, dist)
@@ -462,7 +474,7 @@ def refine_glossy_centres(
             sh_rays, sh_j, sh_k = np.concatenate(rays), np.concatenate(js), np.concatenate(ks)
             sh_sig = np.concatenate(sig)
         sol = least_squares(residuals, x, args=(sh_rays, sh_j, sh_k, sh_sig), loss="soft_l1",
-                            f_scale=3.0, x_scale="jac", max_nfev=200)
+                            f_scale=3.0, x_scale="jac", max_nfev=200, bounds=(x - step, x + step))
         if not np.all(np.isfinite(sol.x)):
             return C0, {"refused": "the highlight and shadow fit diverged (non-finite centre)"}
         x = sol.x
@@ -489,14 +501,19 @@ def refine_glossy_centres(
 
 
 def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K: NDArray,
-                      distortion: NDArray | None, iterations: int = 2):
+                      distortion: NDArray | None, highlights: NDArray | None = None,
+                      iterations: int = 2):
     """A first centre for a glossy sphere: eq. (1) on the sub-pixel edges of the log-maximum
     image (`ffls.lights.spheres.radial_edges`, `fit_center`), re-read about the fitted outline.
 
     Only a start (`refine_glossy_centres` moves it): so no rim-falloff test (a matte
     sphere's terminator test; a glossy rim brightens or darkens at will), and when the edges
-    are too few or the fit leaves the candidate's circle (by a quarter of its radius), the
-    circle's own centre and eq. (1)'s distance R / sin α (`center_from_circle`) are taken.
+    are too few, or the fit leaves the candidate's circle (its centre by a quarter of the
+    radius, its radius by a tenth), or leaves out the sphere's own highlights (`highlights`,
+    the pooled peaks within 1.1 radii of the candidate: every one lies on the disc; one in 20
+    may be astray), the circle's own centre and eq. (1)'s distance R / sin α
+    (`center_from_circle`) are taken.  (A black sphere seen from 20° reflects the bright floor
+    in its lower part: its edges there came out 6 px inside.)
 
     Returns
     -------
@@ -516,10 +533,18 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
     fallback = Sphere(center_from_circle(circ, radius, K, distortion), float(radius), circ,
                       float("nan"), 0)
 
-    def near(c) -> bool:  # the fit stayed on the candidate's circle
+    own = np.zeros((0, 2)) if highlights is None else np.asarray(highlights, np.float64)
+    own = own[np.hypot(own[:, 0] - circ[0], own[:, 1] - circ[1]) < 1.1 * circ[2]]
+
+    def near(c) -> bool:  # the fit stayed on the candidate's circle and holds its highlights
+        if not np.all(np.isfinite(c)):
+            return False
         u, v, r = outline_circle(c, radius, K, distortion)
-        return bool(np.all(np.isfinite(c)) and np.hypot(u - circ[0], v - circ[1])
-                    < 0.25 * circ[2] and abs(r - circ[2]) < 0.25 * circ[2])
+        if not (np.hypot(u - circ[0], v - circ[1]) < 0.25 * circ[2]
+                and abs(r - circ[2]) < 0.1 * circ[2]):
+            return False
+        inside = np.hypot(own[:, 0] - u, own[:, 1] - v) <= r + 1.0
+        return bool(len(own) == 0 or inside.mean() >= 0.95)
 
     try:
         # The matte spheres' fit first (its edge tests suit most glossy outlines too).
