@@ -242,3 +242,32 @@ def test_cli_synth_stage_options(tmp_path, capsys):
     assert cli_main(["synth", str(tmp_path / "bad"), "--spheres", "9", "-q"]) != 0
     err = capsys.readouterr().err
     assert "1 to 6" in err and "Traceback" not in err
+
+
+def test_room_light_adds_its_radiance_without_the_emitter_choice_noise(tmp_path):
+    """A room light doubles nothing but its own radiance: rendered in the same pass, Mitsuba's
+    choice of one emitter per sample made the moving light's share a binomial draw (18 %
+    per-pixel noise on the spheres at 32 spp).  Two seeds of the same photo must differ on a
+    sphere by about what they differ without the room light, and the room light must add a
+    small positive radiance (a constant environment, 0.01)."""
+    def sphere_image(ambient: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+        config = SynthConfig(layout="fibonacci", count=1, width=W, height=H, spp=8,
+                             seed=seed, stage=dataclasses.replace(StageSpec(),
+                                                                  ambient=ambient))
+        out = render_capture(tmp_path / f"a{ambient}-{seed}", config)
+        truth = read_truth(out)
+        c = np.array(truth["spheres"][2]["center_camera"])
+        inside = coverage(np.array(truth["K"]), c, truth["sphere_radius"], sub=2) > 0.99
+        return luminance(read_exr(out / "images" / "0000.exr")[..., :3]), inside
+
+    first, inside = sphere_image(0.0, 1)
+    lit = inside & (first > 0.1 * first[inside].max())
+
+    def noise(ambient: float) -> tuple[float, float]:
+        a, b = sphere_image(ambient, 1)[0][lit], sphere_image(ambient, 2)[0][lit]
+        return float(np.std(a - b) / np.mean(a + b) * 2), float(np.mean(a))
+
+    plain, level = noise(0.0)
+    roomy, roomy_level = noise(0.01)
+    assert roomy < 1.3 * plain
+    assert 0.0 < roomy_level - level < 0.05 * level

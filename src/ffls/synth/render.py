@@ -52,6 +52,13 @@ _PHOTO_TAG = 0
 _TRUTH_TAG = 1
 _TARGET_TAG = 2
 _SILHOUETTE_TAG = 3
+_ROOM_LIGHT_TAG = 4
+# The room light is rendered once per capture at this many times the photos' samples and added
+# to every photo (light transport is linear in the emitters).  Rendered together, Mitsuba's
+# path tracer picks one of the two emitters per sample, so at 32 spp the moving light's share
+# of every pixel is a binomial draw: 18 % per-pixel noise on the spheres, against 1 % without a
+# room light — a noise no camera adds.
+ROOM_LIGHT_SPP_FACTOR = 8
 SILHOUETTE_NAME = "truth/silhouette.exr"
 SILHOUETTE_SPP = 64
 
@@ -343,10 +350,21 @@ class _Stage:
         self.params = mi.traverse(self.scene)
 
     def render(self, seed: int, spp: int, light: scene.Light | None = None) -> NDArray:
+        """(H, W, 3) float32 linear radiance, the light (if given) moved first."""
         if light is not None:
             scene.update_light(self.mi, self.params, light)
         image = self.mi.render(self.scene, seed=int(seed), spp=int(spp))
         return np.array(image, dtype=np.float32)
+
+
+def _room_light(mi: Any, config: SynthConfig) -> NDArray | None:
+    """(H, W, 3) float32: the stage under its room light alone (`ROOM_LIGHT_SPP_FACTOR`), or
+    None without one."""
+    if config.stage.ambient <= 0:
+        return None
+    room = _Stage(mi, config, scene.ambient_emitter_dict(config.stage), ambient=False)
+    return room.render(image_seed(config.seed, 0, _ROOM_LIGHT_TAG),
+                       ROOM_LIGHT_SPP_FACTOR * config.spp)
 
 
 SHADOW_SAMPLES = 1000
@@ -454,8 +472,10 @@ def sphere_visible_fractions(mi: Any, loaded: Any,
 
 def _photo_params(config: SynthConfig, variant: str, light: scene.Light, seed: int,
                   common: dict[str, Any]) -> dict[str, Any]:
-    extra = {"jpeg_quality": config.jpeg_quality} if (config.encoding == "jpg"
-                                                     and config.jpeg_quality != 95) else {}
+    extra: dict[str, Any] = {"jpeg_quality": config.jpeg_quality} if (
+        config.encoding == "jpg" and config.jpeg_quality != 95) else {}
+    if config.stage.ambient > 0:  # only then, so that other captures' caches stay valid
+        extra["room_light"] = {"apart": True, "spp_factor": ROOM_LIGHT_SPP_FACTOR}
     return {**common, **extra, "what": "photo", "spp": config.spp, "seed": seed,
             "encoding": config.encoding,
             "light": {"type": light.kind, "direction": light.direction.tolist(),
@@ -597,6 +617,7 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
 
     mi = None
     stage: _Stage | None = None
+    room: NDArray | None = None
     shadowed: list[list[float | None]] = []
     visible: list[float] | None = None
     for light, name, seed, key, hit in zip(lights, names, seeds, photo_keys, photo_cache,
@@ -608,8 +629,12 @@ def render_capture(out_dir: str | os.PathLike[str], config: SynthConfig,
                 # parameter update, so a photo's bytes never depend on which photo came first.
                 placeholder = scene.make_light(config.light, [0.0, 0.0, 1.0], config.distance,
                                                config.irradiance)
-                stage = _Stage(mi, config, scene.light_emitter_dict(mi, placeholder))
+                stage = _Stage(mi, config, scene.light_emitter_dict(mi, placeholder),
+                               ambient=False)
+                room = _room_light(mi, config)
             radiance = stage.render(seed, config.spp, light)
+            if room is not None:
+                radiance = radiance + room
             write_photo(root / name, radiance, config.encoding, config.jpeg_quality)
             params = _photo_params(config, variant, light, seed, common)
             if visible is None:

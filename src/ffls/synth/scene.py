@@ -735,10 +735,15 @@ def scene_dict(mi: Any, width: int, height: int, light_entry: dict[str, Any],
         d[f"decoy_{k}"] = {"type": "sphere", "center": c.tolist(), "radius": decoy.radius,
                            "bsdf": {"type": "diffuse", "reflectance": _rgb(decoy.color)}}
     if ambient and stage.ambient > 0:
-        d["ambient"] = {"type": "constant", "radiance": _rgb(stage.ambient)}
+        d["ambient"] = ambient_emitter_dict(stage)
     for part in object_parts(stage) if with_object else ():
         d[part.name] = _mitsuba_mesh(mi, part)
     return d
+
+
+def ambient_emitter_dict(stage: StageSpec) -> dict[str, Any]:
+    """The stage's room light: a Mitsuba ``constant`` emitter of radiance ``stage.ambient``."""
+    return {"type": "constant", "radiance": _rgb(stage.ambient)}
 
 
 @functools.lru_cache(maxsize=8)
