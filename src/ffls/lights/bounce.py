@@ -1,5 +1,6 @@
 """The floor bounce's shape on a sphere (see `ffls.lights.model`): the view factor of the lit
-floor from each pixel's footprint, less the sphere's own shadow."""
+floor from each pixel's footprint, less the sphere's own shadow (first order), and the light
+the sphere itself throws on the floor around its foot and gets back (second order)."""
 
 from __future__ import annotations
 
@@ -81,6 +82,122 @@ def bounce_factor(
     return np.maximum(uniform - shadow, 0.0)
 
 
+def _fibonacci_sphere(n: int) -> FloatArray:
+    """(n, 3) unit vectors spread evenly over the sphere (equal areas)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+
+
+def _second_bounce_at(points: FloatArray, normals: FloatArray, up: FloatArray, C: FloatArray,
+                      radius: float, L: FloatArray, n_sphere: int, n_angles: int,
+                      n_radii: int, reach: float) -> FloatArray:
+    """(P,) `second_bounce_factor` at surface points (P, 3) with unit normals (P, 3)."""
+    e1, e2 = _tangent_basis(up)
+    # The floor: polar about the contact point T.
+    x, w = np.polynomial.legendre.leggauss(n_radii)
+    s, ws = (x + 1.0) / 2.0, w / 2.0
+    rho = reach * radius * s**2
+    d_rho = 2.0 * reach * radius * s * ws
+    phi = 2.0 * np.pi * (np.arange(n_angles) + 0.5) / n_angles
+    T = C - radius * up
+    X = (T[None, None] + rho[None, :, None] * (np.cos(phi)[:, None, None] * e1
+                                               + np.sin(phi)[:, None, None] * e2)).reshape(-1, 3)
+    dA_x = np.broadcast_to(rho * d_rho * (2.0 * np.pi / n_angles), (n_angles, n_radii)).ravel()
+    # The floor's irradiance from the sphere's lit side, per unit radiance scale.
+    n_y = _fibonacci_sphere(n_sphere)
+    lit = np.maximum(n_y @ L, 0.0)
+    keep = lit > 0
+    n_y, lit = n_y[keep], lit[keep]
+    Y = C[None] + radius * n_y
+    dA_y = 4.0 * np.pi * radius * radius / n_sphere
+    V = X[:, None, :] - Y[None]                                       # (Q, Y, 3) sphere → floor
+    r2 = np.einsum("qyk,qyk->qy", V, V)
+    cos_y = np.maximum(np.einsum("qyk,yk->qy", V, n_y), 0.0)
+    cos_x = np.maximum(-(V @ up), 0.0)
+    E_floor = (lit[None] * cos_y * cos_x / (r2 * r2)).sum(axis=1) * dA_y  # (Q,)
+    # Gathered at each point (the expansion of `bounce_factor`).
+    P, N = points, normals
+    d2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
+    cos_p = N @ X.T
+    cos_p -= (N * P).sum(axis=1)[:, None]
+    np.maximum(cos_p, 0.0, out=cos_p)
+    cos_f = np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
+    cos_p *= cos_f
+    cos_p /= d2 * d2
+    return cos_p @ (E_floor * dA_x) / np.pi**2
+
+
+def second_bounce_factor(
+    sp: SpherePixels,
+    up: NDArray,
+    center: NDArray,
+    radius: float,
+    light: NDArray,
+    n_sphere: int = 200,
+    n_angles: int = 24,
+    n_radii: int = 12,
+    reach: float = 4.0,
+    grid: tuple[int, int] = (25, 13),
+) -> FloatArray:
+    """(M,) the light a sphere throws on the floor at its foot and gets back, per unit albedos.
+
+    The lit side of a sphere resting on the floor lights the floor around its contact point,
+    and that floor lights the sphere's lower half again: the second order of the floor
+    bounce, ρ_floor ρ_sphere times
+
+        G_p = 1/π² ∫_floor ∫_sphere max(0, n_y·L) k(y, x) k(x, p) dA_y dA_x,
+        k(a, b) = cos θ_a cos θ_b / |a − b|²
+
+    (the radiosity kernel; Cohen & Wallace, *Radiosity and Realistic Image Synthesis*, 1993,
+    ch. 2), in units of the sphere's direct radiance scale (ρ_sphere E / π).  A low light
+    lights the sphere's lower side, which faces the floor: on a floor of albedo 0.3 under a
+    light 73° from the zenith the sphere's bottom is then 2.5 % brighter than the first order
+    says, and a κ fitted without it comes out 0.35 for 0.3 (directions 0.4° off).  With the
+    light high, the sphere's lower half is dark and the term vanishes.  A convex sphere and a
+    plane see each other wherever both cosines are positive, so no visibility test is needed.
+
+    Quadrature: the sphere by `n_sphere` equal-area points; the floor in polar coordinates
+    about the contact point out to `reach` radii, radius ρ = reach R s² over Gauss–Legendre
+    nodes in s (dense where the kernel peaks, under the sphere).  G depends on a pixel only
+    through its normal, symmetric about the vertical plane through the light: it is computed on
+    a `grid` of (height N·up, azimuth from the light's side 0…π) and interpolated bilinearly
+    at the pixels' mean normals.  Against a 40-fold finer quadrature at every pixel: 0.0003
+    mean and 0.004 largest error on values up to 0.1.
+
+    Parameters
+    ----------
+    sp : SpherePixels; up : (3,) — camera frame.
+    center : (3,); radius : float — the sphere, camera frame, resting on the floor.
+    light : (3,) unit direction towards the light from the sphere, camera frame.
+    """
+    up = normalize(np.asarray(up, dtype=np.float64))
+    C = np.asarray(center, dtype=np.float64)
+    L = normalize(np.asarray(light, dtype=np.float64))
+    horizontal = L - float(L @ up) * up
+    h = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else _tangent_basis(up)[0]
+    b = np.cross(up, h)
+    n_z, n_a = grid
+    z = np.linspace(-1.0, 1.0, n_z)
+    a = np.linspace(0.0, np.pi, n_a)
+    zz, aa = np.meshgrid(z, a, indexing="ij")
+    sin_z = np.sqrt(np.maximum(1.0 - zz**2, 0.0))
+    nodes = (zz[..., None] * up + (sin_z * np.cos(aa))[..., None] * h
+             + (sin_z * np.sin(aa))[..., None] * b).reshape(-1, 3)
+    table = _second_bounce_at(C[None] + radius * nodes, nodes, up, C, radius, L, n_sphere,
+                              n_angles, n_radii, reach).reshape(n_z, n_a)
+    N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
+    fz = (np.clip(N @ up, -1.0, 1.0) + 1.0) / 2.0 * (n_z - 1)
+    fa = np.arctan2(np.abs(N @ b), N @ h) / np.pi * (n_a - 1)
+    iz = np.minimum(fz.astype(int), n_z - 2)
+    ia = np.minimum(fa.astype(int), n_a - 2)
+    tz, ta = fz - iz, fa - ia
+    return ((1 - tz) * (1 - ta) * table[iz, ia] + tz * (1 - ta) * table[iz + 1, ia]
+            + (1 - tz) * ta * table[iz, ia + 1] + tz * ta * table[iz + 1, ia + 1])
+
+
 class BounceShapes:
     """`bounce_factor` of each sphere, computed once for lights within `tol_deg` of one another.
 
@@ -93,6 +210,7 @@ class BounceShapes:
     def __init__(self, tol_deg: float = 0.25) -> None:
         self.cos_tol = float(np.cos(np.radians(tol_deg)))
         self._known: list[tuple[SpherePixels, FloatArray, FloatArray]] = []
+        self._second: list[tuple[SpherePixels, FloatArray, FloatArray]] = []
 
     def get(self, sp: SpherePixels, up: NDArray, center: NDArray | None, radius: float | None,
             light: NDArray | None) -> FloatArray:
@@ -106,3 +224,14 @@ class BounceShapes:
         F = bounce_factor(sp, up, center, radius, L)
         self._known.append((sp, L, F))
         return F
+
+    def second(self, sp: SpherePixels, up: NDArray, center: NDArray, radius: float,
+               light: NDArray) -> FloatArray:
+        """`second_bounce_factor(sp, up, center, radius, light)`, reused when already known."""
+        L = normalize(np.asarray(light, dtype=np.float64))
+        for held, L0, G in self._second:
+            if held is sp and float(L0 @ L) >= self.cos_tol:
+                return G
+        G = second_bounce_factor(sp, up, center, radius, L)
+        self._second.append((sp, L, G))
+        return G

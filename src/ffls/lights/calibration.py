@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from ffls.conventions import normalize
 from ffls.display import luminance
-from ffls.lights.bounce import _tangent_basis, bounce_factor
+from ffls.lights.bounce import _tangent_basis, bounce_factor, second_bounce_factor
 from ffls.lights.glossy import sphere_kinds
 from ffls.lights.model import (
     FloatArray,
@@ -113,6 +113,11 @@ def refine_center(
     if use_k and params.bounce_shadow:
         for j in range(J):
             shadow[j] = uniform0 - bounce_factor(sp, up, c0, radius, D0[j])
+    # Its second order (per unit κ, the sphere's albedo in it), at the start geometry too.
+    second = np.zeros((J, M))
+    if use_k and params.second_bounce:
+        for j in range(J):
+            second[j] = params.sphere_albedo * second_bounce_factor(sp, up, c0, radius, D0[j])
 
     def evaluate(x: FloatArray) -> FloatArray:
         geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)
@@ -135,7 +140,7 @@ def refine_center(
             direct = (np.maximum(nv, 0.0) * q / (vn2 * vn2)) @ wts           # (J, M)
         else:
             direct = (np.maximum(nv, 0.0) / (vn2 * np.sqrt(vn2))) @ wts     # (J, M)
-        shape = direct + kappa * np.maximum(D @ up, 0.0)[:, None] * F
+        shape = direct + kappa * (np.maximum(D @ up, 0.0)[:, None] * F + second)
         cols = [shape] + ([np.ones_like(shape)] if params.ambient else [])
         A = np.stack(cols, axis=-1) * Wm[..., None]                      # (J, M, p)
         AtA = np.einsum("jmp,jmq->jpq", A, A) + 1e-12 * np.eye(len(cols))[None]

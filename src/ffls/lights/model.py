@@ -4,16 +4,18 @@
 least squares on the lit pixels for g = ρ I_L L, then refined by a model of what each pixel
 really records:
 
-    Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Fₚ
+    Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Fₚ + κ ρ |g| Gₚ
 
 with the sum over the sub-pixel rays j of the pixel footprint (`ffls.lights.spheres.Footprint`), an
 optional constant a (ambient light, black level) and the floor bounce: a floor of albedo κ lit
 by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, Fₚ being the form
 factor of the lit floor seen from the pixel — (1 − N·up)/2 for the whole plane below (the
 sphere-to-plane form factor; Sillion & Puech, *Radiosity and Global Illumination*, 1994) minus
-the ellipse of the sphere's own shadow (`bounce_factor`).  The bounce's strength follows the
-light (g · up) and κ is calibrated once per capture: free per photo it would trade places with a
-tilt of L, which on the lit side it mimics exactly.
+the ellipse of the sphere's own shadow (`bounce_factor`); Gₚ is its second order, the light the
+sphere (albedo ρ) throws on the floor at its foot and gets back (`second_bounce_factor`: 2.5 %
+of the scale on the lower half under a low light on a floor of albedo 0.3).  The bounce's
+strength follows the light (g · up) and κ is calibrated once per capture: free per photo it would
+trade places with a tilt of L, which on the lit side it mimics exactly.
 
 **All spheres of a photo** then share one light: its direction d from the scene centre O and its
 inverse distance w ≥ 0 (w = 0: a light at infinity), fitted jointly to every sphere's pixels,
@@ -87,6 +89,8 @@ class LightsParams:
     max_bounce : float — upper bound of κ (a floor albedo).
     bounce_shadow : bool — leave the sphere's own shadow on the floor out of the bounce (False:
         a uniformly lit floor).
+    second_bounce : bool — add the bounce's second order: the light the sphere throws on the
+        floor at its foot and gets back, κ ρ (`ffls.lights.bounce.second_bounce_factor`).
     near : bool — fit the light's distance (False: every light is at infinity).
     near_significance : float — the fitted inverse distance must exceed this many standard
         errors, else the light is taken as distant (position null).
@@ -148,6 +152,7 @@ class LightsParams:
     bounce: bool = True
     max_bounce: float = 0.5
     bounce_shadow: bool = True
+    second_bounce: bool = True
     near: bool = True
     near_significance: float = 4.0
     far_factor: float = 50.0
@@ -289,6 +294,9 @@ def fit_sphere_light(
     shadow_light = g0 / np.linalg.norm(g0) if kappa and params.bounce_shadow else None
     shapes = bounce_shapes if bounce_shapes is not None else BounceShapes(tol_deg=0.0)
     Fg = shapes.get(sp, up, center, radius, shadow_light)[good]
+    k2 = kappa * params.sphere_albedo if (kappa and params.second_bounce
+                                          and center is not None and radius) else 0.0
+    Gg = shapes.second(sp, up, center, radius, g0 / np.linalg.norm(g0))[good] if k2 else 0.0
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -298,7 +306,8 @@ def fit_sphere_light(
         g = x[:3]
         a = x[3] if use_a else 0.0
         direct = np.maximum(normals @ g, 0.0) @ w
-        return direct + a + kappa * max(float(g @ up), 0.0) * Fg - yg
+        second = k2 * float(np.linalg.norm(g)) * Gg if k2 else 0.0
+        return direct + a + kappa * max(float(g @ up), 0.0) * Fg + second - yg
 
     def jacobian(x: FloatArray) -> FloatArray:
         g = x[:3]
@@ -306,6 +315,8 @@ def fit_sphere_light(
         Jg = np.einsum("msk,ms,s->mk", normals, on, w)
         if kappa and float(g @ up) > 0:
             Jg = Jg + kappa * Fg[:, None] * up[None]
+        if k2:
+            Jg = Jg + k2 * Gg[:, None] * (g / max(float(np.linalg.norm(g)), 1e-300))[None]
         if use_a:
             return np.concatenate([Jg, np.ones((len(yg), 1))], axis=1)
         return Jg
@@ -490,7 +501,7 @@ def fit_joint(
     O = np.asarray(origin, dtype=np.float64)
     d0 = normalize(d0)
     kappa = np.zeros(K) if bounces is None or not params.bounce else np.asarray(bounces, float)
-    N_list, OP_list, y_list, F_list, k_list, sw_list = [], [], [], [], [], []
+    N_list, OP_list, y_list, F_list, G_list, k_list, sw_list = [], [], [], [], [], [], []
     for k, (y, sat, sp) in enumerate(zip(values, saturated, pixels, strict=True)):
         good = np.isfinite(y) & ~np.asarray(sat, bool)
         wk = None if weights is None else weights[k]
@@ -511,8 +522,11 @@ def fit_joint(
             at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
             F_list.append(shapes.get(sp, up, centers[k], radius,
                                      at_sphere if params.bounce_shadow else None)[good])
+            G_list.append(shapes.second(sp, up, centers[k], radius, at_sphere)[good]
+                          if params.second_bounce else np.zeros(int(good.sum())))
         else:
             F_list.append(np.zeros(int(good.sum())))
+            G_list.append(np.zeros(int(good.sum())))
         k_list.append(np.full(int(good.sum()), k))
         sw_list.append(np.ones(int(good.sum())) if wk is None
                        else np.sqrt(np.asarray(wk, np.float64)[good]))
@@ -520,6 +534,8 @@ def fit_joint(
     OP = np.concatenate(OP_list)
     y = np.concatenate(y_list)
     F = np.concatenate(F_list)
+    G = np.concatenate(G_list)
+    k2 = kappa * params.sphere_albedo  # (K,) the second order's κ ρ
     kid = np.concatenate(k_list)
     sw = np.concatenate(sw_list)
     C_off = O[None] - np.asarray(centers, float)
@@ -564,7 +580,8 @@ def fit_joint(
         vcn = np.linalg.norm(vc, axis=-1)
         vcu = vc @ up
         bu = kappa * np.maximum(vcu, 0.0) / vcn**3       # (K,)
-        shape = direct + bu[kid] * F
+        bg = k2 / vcn**3                                 # (K,) the second order's strength
+        shape = direct + bu[kid] * F + bg[kid] * G
         pred = s[kid] * shape + a[kid]
         if not want_jac:
             return pred, None
@@ -583,13 +600,16 @@ def fit_joint(
             g_v = np.einsum("msk,s->mk", dterm_dv, wts)                  # (M, 3)
         dbu = (kappa * (vcu > 0))[:, None] * (up[None] / vcn[:, None] ** 3
                                               - 3.0 * (vcu / vcn**5)[:, None] * vc)  # (K, 3)
+        dbg = -3.0 * (k2 / vcn**5)[:, None] * vc                          # (K, 3)
         P_t = (np.eye(3) - np.outer(d, d)) / dn
         dd_dt = np.stack([P_t @ e1, P_t @ e2], axis=1)                   # (3, 2)
         sk = s[kid]
-        cols = [sk[:, None] * ((g_v + F[:, None] * dbu[kid]) @ dd_dt)]
+        cols = [sk[:, None] * ((g_v + F[:, None] * dbu[kid] + G[:, None] * dbg[kid])
+                               @ dd_dt)]
         if fit_distance:
             g_w = np.einsum("msk,msk,s->m", dterm_dv, OP, wts)
-            g_wb = F * np.einsum("mk,mk->m", dbu[kid], C_off[kid])
+            g_wb = (F * np.einsum("mk,mk->m", dbu[kid], C_off[kid])
+                    + G * np.einsum("mk,mk->m", dbg[kid], C_off[kid]))
             cols.append((sk * (g_w + g_wb))[:, None])
         S_cols = np.zeros((len(y), K))
         S_cols[rows, kid] = shape

@@ -41,7 +41,8 @@ from ffls.conventions import (
 
 FloatArray = NDArray[np.float64]
 
-SPHERES_VERSION = 6  # 5: candidates, evidence; 6: blob candidates, size range, lattice
+# 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce
+SPHERES_VERSION = 7
 
 
 # --------------------------------------------------------------------------------------------
