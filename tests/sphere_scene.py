@@ -138,8 +138,8 @@ def render(scene: Scene, light: dict, ss: int = 6, ambient: float = 0.0) -> np.n
     are invisible to the camera (to shadow chosen spheres in chosen photos)."""
     st = scene.stage
     centers = list(scene.centers_stage)
-    radii = [scene.radius] * 4
-    albedos = [np.full(3, scene.albedo)] * 4
+    radii = [scene.radius] * len(centers)
+    albedos = [np.full(3, scene.albedo)] * len(centers)
     for c, r, a in scene.occluders:
         centers.append(np.asarray(c, float))
         radii.append(r)

@@ -28,6 +28,7 @@ from ffls.lights.detect import (
     limit_spheres,
     screen_spheres,
 )
+from ffls.lights.floor import RING, ring_pixels
 from ffls.lights.lightsfile import (
     STATUS_OK,
     STATUS_REJECTED,
@@ -277,12 +278,18 @@ def prepare_spheres(
     pick = sorted(set(np.linspace(0, n - 1, min(n, params.calibration_photos))
                       .round().astype(int).tolist()))
     photos = []
+    # Fewer than three spheres leave the floor's normal to the floor's own shading
+    # (`ffls.lights.floor`): its ring around each sphere is read too.
+    want_floor = up is None and not spheres.up_known and params.bounce and bool(spheres.spheres)
     # The screening and each calibration round read the spheres' pixels at the geometry they
     # start from; a second round starts from moved centres and may read others.
     if params.calibration_rounds <= 1:
         # With a margin: the calibration moves centres, and a pixel it then needs but that
         # was not read would be taken for a black one.
         rows, cols = spheres.read_pixels(grow_px=2.0)
+        if want_floor:
+            f_rows, f_cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
+            rows, cols = np.concatenate([rows, f_rows]), np.concatenate([cols, f_cols])
         # Decoding is the cost: `jobs` processes, each sending back only these pixels, kept
         # as such and put in full-size images one at a time (`ScatteredPhotos`).
         photos = ScatteredPhotos([
@@ -290,7 +297,7 @@ def prepare_spheres(
                                           capture.camera.response, reference, jobs)
             if got is not None and tuple(got[0]) == tuple(spheres.shape)])
     else:
-        windows = sphere_windows(spheres, reach=1.6)
+        windows = sphere_windows(spheres, reach=RING[1] + 0.2 if want_floor else 1.6)
         for p in pick:
             try:
                 lin = load_radiance_windows(paths[p], windows, capture.camera.response,
@@ -306,6 +313,13 @@ def prepare_spheres(
         with threadpool_limits(1):
             spheres = screen_spheres(spheres, photos, params, neutral, origin, up)
     spheres = limit_spheres(spheres, count, origin, up)
+    if want_floor and not spheres.up_known and len(photos) >= 4:
+        from threadpoolctl import threadpool_limits
+
+        with threadpool_limits(1):
+            spheres = with_floor_normal(spheres, photos, params, origin)
+        if spheres.up_known:
+            up = spheres.stage.axes_camera[2]  # kept by the calibration's frame
     if len(photos) >= 3 and not params.calibrate:
         from ffls.lights.calibration import sphere_thresholds
 
@@ -321,13 +335,76 @@ def prepare_spheres(
 
         candidates = spheres.candidates
         before = spheres
+        floor = (spheres.calibration or {}).get("floor")
         with threadpool_limits(1):
             spheres = calibrate_spheres(spheres, photos, params, cal_progress, origin, up)
         spheres.candidates = candidates
+        if floor is not None:
+            # Once more with the calibrated bounce: the first lights, fitted without it,
+            # tilt the floor's normal by up to a degree on a bright floor.
+            with threadpool_limits(1):
+                again = with_floor_normal(spheres, photos, params, origin)
+            if "floor" in again.calibration:
+                spheres = again
+            else:
+                spheres.calibration["floor"] = floor
         spheres = reject_diverged(spheres, before, origin, up)
     if cache_file is not None:
         write_json_atomic(cache_file, spheres.to_dict())
     return spheres
+
+
+def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
+                      origin=None) -> SpheresResult:
+    """`spheres` with the stage's up taken from the floor's shading (`ffls.lights.floor`),
+    when the spheres cannot give it and the floor's pixels agree; else `spheres` unchanged.
+
+    The lights come from the spheres (no floor bounce yet: its normal is what is sought); the
+    floor's pixels are the ring around each sphere.  Recorded in ``calibration["floor"]``.
+    """
+    from ffls.conventions import stage_frame_from_spheres
+    from ffls.lights.floor import consensus_normal, pixel_normals
+    from ffls.lights.spheres import frame_centers
+
+    fp = footprint_from_name(params.footprint)
+    pixels = spheres.pixels(fp, params.min_cos_view)
+    rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
+    if not len(rows):
+        return spheres
+    values, usable, lights = [], [], []
+    centre = np.mean([s.center for s in spheres.spheres], axis=0)
+    for rad, sat in photos:
+        try:
+            e = estimate_light(rad, sat, spheres, pixels, params)
+        except (ValueError, np.linalg.LinAlgError, FloatingPointError):
+            continue
+        if not e.ok:
+            continue
+        d = np.asarray(e.direction_camera, dtype=np.float64)
+        if e.position_camera is not None:
+            d = np.asarray(e.position_camera, dtype=np.float64) - centre
+        # Photometric stereo wants one intensity in every photo: each photo's floor is read
+        # relative to the light the spheres measured (a hand-held lamp varies).
+        level = e.irradiance
+        if not (level is not None and np.isfinite(level) and level > 0):
+            continue
+        lum = luminance(np.asarray(rad)[rows, cols]).astype(np.float64) / level
+        values.append(lum)
+        usable.append(np.isfinite(lum) & ~np.asarray(sat)[rows, cols])
+        lights.append(d / np.linalg.norm(d))
+    if len(lights) < 4:
+        return spheres
+    normals, albedo = pixel_normals(np.array(values), np.array(usable), np.array(lights))
+    floor = consensus_normal(normals, albedo, -centre)
+    if floor is None:
+        return spheres
+    stage = stage_frame_from_spheres(frame_centers(spheres.spheres),
+                                     centre if origin is None else origin, floor.normal)
+    out = replace(spheres, stage=stage, up_known=True)
+    out.calibration = {**(spheres.calibration or {}), "floor": {
+        "normal_camera": [float(v) for v in floor.normal], "support": floor.support,
+        "pixels": floor.pixels, "spread_deg": floor.spread_deg, "photos": len(lights)}}
+    return out
 
 
 def reject_diverged(spheres: SpheresResult, before: SpheresResult | None = None,
