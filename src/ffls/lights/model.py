@@ -12,10 +12,11 @@ by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, 
 factor of the lit floor seen from the pixel — (1 − N·up)/2 for the whole plane below (the
 sphere-to-plane form factor; Sillion & Puech, *Radiosity and Global Illumination*, 1994) minus
 the ellipse of the sphere's own shadow (`bounce_factor`); Gₚ is its second order, the light the
-sphere (albedo ρ) throws on the floor at its foot and gets back (`second_bounce_factor`: 2.5 %
-of the scale on the lower half under a low light on a floor of albedo 0.3).  The bounce's
-strength follows the light (g · up) and κ is calibrated once per capture: free per photo it would
-trade places with a tilt of L, which on the lit side it mimics exactly.
+sphere (albedo ρ) throws on the floor at its foot and gets back (`second_bounce_factor`, held at
+the light and |g| of the linear start; 2.5 % of the scale on the lower half under a low light
+on a floor of albedo 0.3).  The bounce's strength follows the light (g · up) and κ is
+calibrated once per capture: free per photo it would trade places with a tilt of L, which on
+the lit side it mimics exactly.
 
 **All spheres of a photo** then share one light: its direction d from the scene centre O and its
 inverse distance w ≥ 0 (w = 0: a light at infinity), fitted jointly to every sphere's pixels,
@@ -296,7 +297,12 @@ def fit_sphere_light(
     Fg = shapes.get(sp, up, center, radius, shadow_light)[good]
     k2 = kappa * params.sphere_albedo if (kappa and params.second_bounce
                                           and center is not None and radius) else 0.0
-    Gg = shapes.second(sp, up, center, radius, g0 / np.linalg.norm(g0))[good] if k2 else 0.0
+    # The second order as a fixed offset, at the linear start's light: it is a few per cent of
+    # the scale, and free to grow with |g| it let a shadowed sphere's fit turn the light
+    # behind it and explain the shading by the bounce alone.
+    second = (k2 * float(np.linalg.norm(g0))
+              * shapes.second(sp, up, center, radius, g0 / np.linalg.norm(g0))[good]
+              if k2 else 0.0)
     normals = sp.normals[good]
     w = sp.weights
     yg = y[good]
@@ -306,7 +312,6 @@ def fit_sphere_light(
         g = x[:3]
         a = x[3] if use_a else 0.0
         direct = np.maximum(normals @ g, 0.0) @ w
-        second = k2 * float(np.linalg.norm(g)) * Gg if k2 else 0.0
         return direct + a + kappa * max(float(g @ up), 0.0) * Fg + second - yg
 
     def jacobian(x: FloatArray) -> FloatArray:
@@ -315,8 +320,6 @@ def fit_sphere_light(
         Jg = np.einsum("msk,ms,s->mk", normals, on, w)
         if kappa and float(g @ up) > 0:
             Jg = Jg + kappa * Fg[:, None] * up[None]
-        if k2:
-            Jg = Jg + k2 * Gg[:, None] * (g / max(float(np.linalg.norm(g)), 1e-300))[None]
         if use_a:
             return np.concatenate([Jg, np.ones((len(yg), 1))], axis=1)
         return Jg
