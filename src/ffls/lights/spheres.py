@@ -41,8 +41,9 @@ from ffls.conventions import (
 
 FloatArray = NDArray[np.float64]
 
-SPHERES_VERSION = 7  # 5: candidates, evidence; 6: blob candidates, size range, lattice;
-# 7: glossy spheres found without hints, sub-pixel peaks of small highlights
+# 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce;
+# 8: glossy spheres found without hints, sub-pixel peaks of small highlights
+SPHERES_VERSION = 8
 
 
 # --------------------------------------------------------------------------------------------
