@@ -98,3 +98,46 @@ def test_one_sphere_takes_the_floor_normal_from_the_floor(tmp_path):
     assert len(errs) == 12 and max(errs) < 0.15
     blind, _ = errors(replace(params, bounce=False))  # no floor normal sought, no bounce
     assert np.median(blind) > 2.0
+
+
+@dataclass
+class TwoSpheres(Scene):
+    """Two spheres 12 cm apart on a grey floor: no stage plane from their centres."""
+
+    @property
+    def centers_stage(self) -> np.ndarray:
+        return np.array([[0.0, -0.06, 0.0], [0.0, 0.06, 0.0]])
+
+
+def test_two_spheres_under_near_lights_find_the_floor_where_it_is_lit(tmp_path):
+    """Bare bulbs 0.5–1.1 m away light the floor ring from up to 11° off the direction they
+    have at the scene centre, and brighter near them: the floor's points are found on the
+    plane through the spheres' feet (three rounds) and lit from there.  Measured: floor
+    normal 2.2° off, lights 0.17° median, 0.75° at most, against 3.2° / 4.1° without the
+    floor (its bounce on a floor of albedo 0.3 unmodelled)."""
+    from ffls.conventions import direction_from_angles
+
+    sc = TwoSpheres(floor_albedo=0.3, radius=0.03, f=800.0, distance=1.0)
+    lights = []
+    for i in range(12):
+        dist = 0.5 + 0.3 * (i % 3)
+        pos = dist * np.array(direction_from_angles(15 + 55 * i / 11, (i * 137.5) % 360))
+        lights.append({"type": "point", "position": pos, "intensity": 2.0 * dist**2})
+    truth = write_capture(tmp_path, sc, lights, ss=3)
+    cap = load_capture(tmp_path)
+    params = replace(params_for_capture(cap), emitter="isotropic", bounce_shadow=False,
+                     second_bounce=False)
+
+    def run(p):
+        spheres = prepare_spheres(cap, p, use_cache=False)
+        data = estimate_capture_lights(cap, spheres, params=p, jobs=1, use_cache=False)
+        return spheres, [float(angle_between_deg(e.direction_camera, t["direction_camera"]))
+                         for e, t in zip(data.entries, truth["lights"], strict=True) if e.ok]
+
+    spheres, errs = run(params)
+    floor = spheres.calibration.get("floor")
+    assert floor is not None
+    assert float(angle_between_deg(floor["normal_camera"], truth["stage"]["axes"][2])) < 3.0
+    assert len(errs) == 12 and np.median(errs) < 0.3 and max(errs) < 1.0
+    _, blind = run(replace(params, bounce=False))
+    assert np.median(blind) > 2.0

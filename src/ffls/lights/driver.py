@@ -28,7 +28,7 @@ from ffls.lights.detect import (
     limit_spheres,
     screen_spheres,
 )
-from ffls.lights.floor import RING, ring_pixels
+from ffls.lights.floor import AGREE_DEG, RING, ring_pixels
 from ffls.lights.lightsfile import (
     STATUS_OK,
     STATUS_REJECTED,
@@ -362,8 +362,8 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     The lights come from the spheres (no floor bounce yet: its normal is what is sought); the
     floor's pixels are the ring around each sphere.  Recorded in ``calibration["floor"]``.
     """
-    from ffls.conventions import stage_frame_from_spheres
-    from ffls.lights.floor import consensus_normal, pixel_normals
+    from ffls.conventions import pixels_to_rays, stage_frame_from_spheres
+    from ffls.lights.floor import consensus_normal, floor_lights, floor_points, pixel_normals
     from ffls.lights.spheres import frame_centers
 
     fp = footprint_from_name(params.footprint)
@@ -371,39 +371,59 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
     if not len(rows):
         return spheres
-    values, usable, lights = [], [], []
     centre = np.mean([s.center for s in spheres.spheres], axis=0)
+    values, usable, directions, positions, levels = [], [], [], [], []
     for rad, sat in photos:
         try:
             e = estimate_light(rad, sat, spheres, pixels, params)
         except (ValueError, np.linalg.LinAlgError, FloatingPointError):
             continue
-        if not e.ok:
-            continue
-        d = np.asarray(e.direction_camera, dtype=np.float64)
-        if e.position_camera is not None:
-            d = np.asarray(e.position_camera, dtype=np.float64) - centre
-        # Photometric stereo wants one intensity in every photo: each photo's floor is read
-        # relative to the light the spheres measured (a hand-held lamp varies).
+        # Photometric stereo wants the light's intensity on the floor: read from the spheres
+        # (a hand-held lamp varies from photo to photo).
         level = e.irradiance
-        if not (level is not None and np.isfinite(level) and level > 0):
+        if not e.ok or not (level is not None and np.isfinite(level) and level > 0):
             continue
-        lum = luminance(np.asarray(rad)[rows, cols]).astype(np.float64) / level
+        lum = luminance(np.asarray(rad)[rows, cols]).astype(np.float64)
         values.append(lum)
         usable.append(np.isfinite(lum) & ~np.asarray(sat)[rows, cols])
-        lights.append(d / np.linalg.norm(d))
-    if len(lights) < 4:
+        directions.append(np.asarray(e.direction_camera, dtype=np.float64))
+        positions.append(None if e.position_camera is None
+                         else np.asarray(e.position_camera, dtype=np.float64))
+        levels.append(float(level))
+    if len(directions) < 4:
         return spheres
-    normals, albedo = pixel_normals(np.array(values), np.array(usable), np.array(lights))
-    floor = consensus_normal(normals, albedo, -centre)
-    if floor is None:
-        return spheres
+    # Each floor pixel in the ring of its sphere, on the plane through that sphere's foot: a
+    # near light's direction and intensity there come from where the floor is, so the plane
+    # is found three times — first with every pixel taken at its sphere's centre (a near
+    # light's direction is then off by the ring's width, a few degrees), then on the plane
+    # found.
+    rays = pixels_to_rays(np.stack([cols, rows], axis=1).astype(np.float64), spheres.K,
+                          spheres.distortion)
+    circles = np.array([s.circle_px for s in spheres.spheres])
+    owner = np.argmin((cols[:, None] - circles[None, :, 0]) ** 2
+                      + (rows[:, None] - circles[None, :, 1]) ** 2, axis=1)
+    C = np.array([s.center for s in spheres.spheres])[owner]
+    R = np.array([s.radius for s in spheres.spheres])[owner]
+    O = spheres.stage.origin_camera
+    normal = None
+    rounds = 3 if any(p is not None for p in positions) else 1
+    for k in range(rounds):
+        x = C if normal is None else floor_points(rays, C - R[:, None] * normal[None], normal)
+        L, E = floor_lights(x, directions, positions, np.array(levels), O,
+                            params.emitter == "lambertian")
+        normals, albedo = pixel_normals(np.array(values) / E, np.array(usable), L)
+        # The guesses may scatter (pixels taken at their sphere's centre); the last must agree.
+        floor = consensus_normal(normals, albedo, -centre,
+                                 agree_deg=AGREE_DEG if k == rounds - 1 else 15.0)
+        if floor is None:
+            return spheres
+        normal = floor.normal
     stage = stage_frame_from_spheres(frame_centers(spheres.spheres),
                                      centre if origin is None else origin, floor.normal)
     out = replace(spheres, stage=stage, up_known=True)
     out.calibration = {**(spheres.calibration or {}), "floor": {
         "normal_camera": [float(v) for v in floor.normal], "support": floor.support,
-        "pixels": floor.pixels, "spread_deg": floor.spread_deg, "photos": len(lights)}}
+        "pixels": floor.pixels, "spread_deg": floor.spread_deg, "photos": len(levels)}}
     return out
 
 

@@ -103,7 +103,8 @@ def pixel_normals(values: NDArray, usable: NDArray[np.bool_], lights: NDArray,
     ----------
     values : (J, P) float — linear luminance of P pixels in J photos.
     usable : (J, P) bool — finite, unsaturated.
-    lights : (J, 3) float — unit directions towards each photo's light, camera frame.
+    lights : (J, 3) or (J, P, 3) float — unit directions towards each photo's light, camera
+        frame (per pixel for a near light, `floor_lights`).
 
     Returns
     -------
@@ -112,19 +113,21 @@ def pixel_normals(values: NDArray, usable: NDArray[np.bool_], lights: NDArray,
     """
     Y = np.where(usable, np.asarray(values, dtype=np.float64), 0.0)
     L = normalize(np.asarray(lights, dtype=np.float64))
+    if L.ndim == 2:
+        L = np.broadcast_to(L[:, None, :], Y.shape + (3,))
     peak = np.max(np.where(usable, Y, -np.inf), axis=0)
     use = usable & (Y > lit_share * np.maximum(peak, 0.0)[None]) & (peak > 0)[None]
     b = np.full((Y.shape[1], 3), np.nan)
     for _ in range(rounds):
         Wt = use.astype(np.float64)
-        A = np.einsum("jp,jk,jl->pkl", Wt, L, L) + 1e-12 * np.eye(3)[None]
-        rhs = np.einsum("jp,jp,jk->pk", Wt, Y, L)
+        A = np.einsum("jp,jpk,jpl->pkl", Wt, L, L) + 1e-12 * np.eye(3)[None]
+        rhs = np.einsum("jp,jp,jpk->pk", Wt, Y, L)
         ok = use.sum(axis=0) >= 4
         ok &= np.linalg.cond(A) < 1e6
         b = np.full((Y.shape[1], 3), np.nan)
         if ok.any():
             b[ok] = np.linalg.solve(A[ok], rhs[ok][..., None])[..., 0]
-        pred = L @ np.nan_to_num(b).T                                       # (J, P)
+        pred = np.einsum("jpk,pk->jp", L, np.nan_to_num(b))                 # (J, P)
         r = Y - pred
         dof = np.maximum(use.sum(axis=0) - 3, 1)
         sigma = np.sqrt(np.sum(np.where(use, r * r, 0.0), axis=0) / dof)
@@ -133,6 +136,62 @@ def pixel_normals(values: NDArray, usable: NDArray[np.bool_], lights: NDArray,
         use &= pred > 0
     rho = np.linalg.norm(b, axis=1)
     return b / rho[:, None], rho
+
+
+def floor_points(rays: NDArray, feet: NDArray, normal: NDArray) -> FloatArray:
+    """(P, 3) where each pixel's ray meets the floor through its sphere's foot, camera frame.
+
+    Parameters
+    ----------
+    rays : (P, 3) unit rays of the floor pixels; feet : (P, 3) — the contact point C − R n of
+    the sphere whose ring each pixel is in; normal : (3,) — the floor's normal (a guess).
+    A ray that misses the plane (parallel, or behind the camera) gets its foot.
+    """
+    n = normalize(np.asarray(normal, dtype=np.float64))
+    rays = np.asarray(rays, dtype=np.float64)
+    feet = np.asarray(feet, dtype=np.float64)
+    den = rays @ n
+    t = np.where(np.abs(den) > 1e-9, (feet @ n) / np.where(den == 0, 1.0, den), -1.0)
+    return np.where((t > 0)[:, None], t[:, None] * rays, feet)
+
+
+def floor_lights(points: NDArray, directions: NDArray, positions: Sequence[NDArray | None],
+                 irradiances: NDArray, origin: NDArray, lambertian: bool
+                 ) -> tuple[FloatArray, FloatArray]:
+    """Each floor point's light in each photo: direction (J, P, 3) and irradiance (J, P).
+
+    A distant light has one direction and irradiance everywhere.  A near one at X lights the
+    floor point x from X − x with the irradiance the spheres measured at the scene centre O
+    times |X − O|² / |X − x|² (inverse square) and, for a Lambertian emitter aimed at O, the
+    cosine of x off its axis (`ffls.lights.model`'s emitter): at 2 m the floor 0.2 m from the
+    centre is lit from 6° away.
+
+    Parameters
+    ----------
+    points : (P, 3) floor points (`floor_points`); directions : (J, 3) unit, from O.
+    positions : J of (3,) or None — each light's position, camera frame (None: distant).
+    irradiances : (J,) — at O, normal incidence; origin : (3,) O; lambertian : bool.
+    """
+    x = np.asarray(points, dtype=np.float64)
+    O = np.asarray(origin, dtype=np.float64)
+    J, P = len(directions), len(x)
+    L = np.empty((J, P, 3))
+    E = np.empty((J, P))
+    for j, (d, X, e) in enumerate(zip(directions, positions, irradiances, strict=True)):
+        if X is None:
+            L[j] = normalize(np.asarray(d, dtype=np.float64))[None]
+            E[j] = e
+            continue
+        X = np.asarray(X, dtype=np.float64)
+        v = X[None] - x
+        dist = np.linalg.norm(v, axis=1)
+        L[j] = v / dist[:, None]
+        axis = normalize(X - O)
+        falloff = (np.linalg.norm(X - O) / dist) ** 2
+        if lambertian:
+            falloff = falloff * np.maximum(L[j] @ axis, 0.0)
+        E[j] = e * falloff
+    return L, E
 
 
 def consensus_normal(normals: NDArray, weights: NDArray, toward: NDArray,
