@@ -4,6 +4,8 @@ the sphere itself throws on the floor around its foot and gets back (second orde
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -130,17 +132,35 @@ def _second_bounce_at(points: FloatArray, normals: FloatArray, up: FloatArray, C
     return cos_p @ (E_floor * dA_x) / np.pi**2
 
 
+# The second order's table: G over (height N·up, azimuth from the light's side, the light's
+# angle from the zenith).  A sphere tangent to a plane looks the same at every size, so the
+# table is the same for every sphere and capture: computed once per light angle, on demand.
+SECOND_GRID = (25, 13)        # nodes in N·up ∈ [−1, 1] and in azimuth ∈ [0, π]
+SECOND_THETA_STEP = 2.0       # degrees between the light-angle nodes, 0…90
+
+
+@functools.lru_cache(maxsize=64)
+def _second_bounce_table(theta_index: int) -> FloatArray:
+    """(n_z, n_a) G for a unit sphere at the origin on the floor z = −1, lit from
+    `theta_index` × `SECOND_THETA_STEP` degrees off the zenith, towards +x."""
+    n_z, n_a = SECOND_GRID
+    th = np.radians(min(theta_index * SECOND_THETA_STEP, 90.0))
+    up = np.array([0.0, 0.0, 1.0])
+    L = np.array([np.sin(th), 0.0, np.cos(th)])
+    z = np.linspace(-1.0, 1.0, n_z)
+    a = np.linspace(0.0, np.pi, n_a)
+    zz, aa = np.meshgrid(z, a, indexing="ij")
+    sin_z = np.sqrt(np.maximum(1.0 - zz**2, 0.0))
+    nodes = np.stack([sin_z * np.cos(aa), sin_z * np.sin(aa), zz], axis=-1).reshape(-1, 3)
+    table = _second_bounce_at(nodes, nodes, up, np.zeros(3), 1.0, L, 200, 24, 12, 4.0)
+    table.flags.writeable = False
+    return table.reshape(n_z, n_a)
+
+
 def second_bounce_factor(
     sp: SpherePixels,
     up: NDArray,
-    center: NDArray,
-    radius: float,
     light: NDArray,
-    n_sphere: int = 200,
-    n_angles: int = 24,
-    n_radii: int = 12,
-    reach: float = 4.0,
-    grid: tuple[int, int] = (25, 13),
 ) -> FloatArray:
     """(M,) the light a sphere throws on the floor at its foot and gets back, per unit albedos.
 
@@ -159,35 +179,32 @@ def second_bounce_factor(
     light high, the sphere's lower half is dark and the term vanishes.  A convex sphere and a
     plane see each other wherever both cosines are positive, so no visibility test is needed.
 
-    Quadrature: the sphere by `n_sphere` equal-area points; the floor in polar coordinates
-    about the contact point out to `reach` radii, radius ρ = reach R s² over Gauss–Legendre
-    nodes in s (dense where the kernel peaks, under the sphere).  G depends on a pixel only
-    through its normal, symmetric about the vertical plane through the light: it is computed on
-    a `grid` of (height N·up, azimuth from the light's side 0…π) and interpolated bilinearly
-    at the pixels' mean normals.  Against a 40-fold finer quadrature at every pixel: 0.0003
-    mean and 0.004 largest error on values up to 0.1.
+    Quadrature (`_second_bounce_at`): the sphere by 200 equal-area points; the floor in polar
+    coordinates about the contact point out to 4 radii, radius ρ = 4 R s² over 12
+    Gauss–Legendre nodes in s (dense where the kernel peaks, under the sphere), 24 angles.  G
+    depends on a pixel only through its normal — its height N·up and its azimuth from the
+    light's side (symmetric about the vertical plane through the light) — and on the light's
+    angle from the zenith, not on the sphere's size: it is tabulated once (`SECOND_GRID`,
+    every `SECOND_THETA_STEP`°) and interpolated (bilinear in the normal, linear in the
+    light).  Against a 40-fold finer quadrature at every pixel: 0.0003 mean and 0.004
+    largest error on values up to 0.1.
 
     Parameters
     ----------
     sp : SpherePixels; up : (3,) — camera frame.
-    center : (3,); radius : float — the sphere, camera frame, resting on the floor.
     light : (3,) unit direction towards the light from the sphere, camera frame.
     """
     up = normalize(np.asarray(up, dtype=np.float64))
-    C = np.asarray(center, dtype=np.float64)
     L = normalize(np.asarray(light, dtype=np.float64))
     horizontal = L - float(L @ up) * up
     h = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else _tangent_basis(up)[0]
     b = np.cross(up, h)
-    n_z, n_a = grid
-    z = np.linspace(-1.0, 1.0, n_z)
-    a = np.linspace(0.0, np.pi, n_a)
-    zz, aa = np.meshgrid(z, a, indexing="ij")
-    sin_z = np.sqrt(np.maximum(1.0 - zz**2, 0.0))
-    nodes = (zz[..., None] * up + (sin_z * np.cos(aa))[..., None] * h
-             + (sin_z * np.sin(aa))[..., None] * b).reshape(-1, 3)
-    table = _second_bounce_at(C[None] + radius * nodes, nodes, up, C, radius, L, n_sphere,
-                              n_angles, n_radii, reach).reshape(n_z, n_a)
+    n_z, n_a = SECOND_GRID
+    theta = float(np.degrees(np.arccos(np.clip(L @ up, -1.0, 1.0))))
+    ft = min(theta, 90.0) / SECOND_THETA_STEP
+    it = min(int(ft), int(90.0 / SECOND_THETA_STEP) - 1)
+    tt = ft - it
+    table = (1.0 - tt) * _second_bounce_table(it) + tt * _second_bounce_table(it + 1)
     N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
     fz = (np.clip(N @ up, -1.0, 1.0) + 1.0) / 2.0 * (n_z - 1)
     fa = np.arctan2(np.abs(N @ b), N @ h) / np.pi * (n_a - 1)
@@ -225,13 +242,12 @@ class BounceShapes:
         self._known.append((sp, L, F))
         return F
 
-    def second(self, sp: SpherePixels, up: NDArray, center: NDArray, radius: float,
-               light: NDArray) -> FloatArray:
-        """`second_bounce_factor(sp, up, center, radius, light)`, reused when already known."""
+    def second(self, sp: SpherePixels, up: NDArray, light: NDArray) -> FloatArray:
+        """`second_bounce_factor(sp, up, light)`, reused when already known."""
         L = normalize(np.asarray(light, dtype=np.float64))
         for held, L0, G in self._second:
             if held is sp and float(L0 @ L) >= self.cos_tol:
                 return G
-        G = second_bounce_factor(sp, up, center, radius, L)
+        G = second_bounce_factor(sp, up, L)
         self._second.append((sp, L, G))
         return G

@@ -117,7 +117,7 @@ def refine_center(
     second = np.zeros((J, M))
     if use_k and params.second_bounce:
         for j in range(J):
-            second[j] = params.sphere_albedo * second_bounce_factor(sp, up, c0, radius, D0[j])
+            second[j] = params.sphere_albedo * second_bounce_factor(sp, up, D0[j])
 
     def evaluate(x: FloatArray) -> FloatArray:
         geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)

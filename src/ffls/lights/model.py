@@ -301,7 +301,7 @@ def fit_sphere_light(
     # the scale, and free to grow with |g| it let a shadowed sphere's fit turn the light
     # behind it and explain the shading by the bounce alone.
     second = (k2 * float(np.linalg.norm(g0))
-              * shapes.second(sp, up, center, radius, g0 / np.linalg.norm(g0))[good]
+              * shapes.second(sp, up, g0 / np.linalg.norm(g0))[good]
               if k2 else 0.0)
     normals = sp.normals[good]
     w = sp.weights
@@ -525,7 +525,7 @@ def fit_joint(
             at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
             F_list.append(shapes.get(sp, up, centers[k], radius,
                                      at_sphere if params.bounce_shadow else None)[good])
-            G_list.append(shapes.second(sp, up, centers[k], radius, at_sphere)[good]
+            G_list.append(shapes.second(sp, up, at_sphere)[good]
                           if params.second_bounce else np.zeros(int(good.sum())))
         else:
             F_list.append(np.zeros(int(good.sum())))
