@@ -63,6 +63,22 @@ def boundary_fraction(estimate: np.ndarray, want: np.ndarray, px: float = 1.0) -
     return float(np.mean(dist[e] <= px)) if e.any() else 0.0
 
 
+def attribution(image: np.ndarray, want: np.ndarray, changed: np.ndarray,
+                classes: dict[str, np.ndarray]) -> dict[str, tuple[float, float, float, int]]:
+    """Where a composite's changed-pixel error is: each class's own relative RMSE over its
+    changed pixels, its share of their squared error, and the changed figure were that
+    class replaced by the truth."""
+    err = ((image - want) ** 2).sum(-1)
+    out = {}
+    for name, m in classes.items():
+        sel = m & changed
+        fixed = np.where(m[..., None], want, image)
+        out[name] = (rel_rmse(image[sel], want[sel]) if sel.any() else 0.0,
+                     float(err[sel].sum() / max(err[changed].sum(), 1e-300)),
+                     rel_rmse(fixed[changed], want[changed]), int(sel.sum()))
+    return out
+
+
 def write_true_lights(root: Path) -> Path:
     """``true-lights.json`` in a synth capture: its truth's directions, irradiance and stage."""
     from ffls.conventions import StageFrame
@@ -163,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| scene | lights | filter | hard light | matte | local mask | relight | composite "
           "| ratio | changed (px) | matte boundary ≤ 1 px | s |")
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    attributed = []
     for t in args.targets:
         folder = obj_dir / "target" / t
         bg, want = read_exr(folder / "background.exr"), read_exr(folder / "truth.exr")
@@ -195,11 +212,33 @@ def main(argv: list[str] | None = None) -> int:
                            if matte is None else "—")
                     if hard != "off" and res.hard_light is None:
                         hard = "carve (no hard light)"
+                    elif hard != "off" and res.hard_light.highlight is not None:
+                        inside = res.matte > 0.5
+                        hl = res.hard_light
+                        classes = {"object": inside, "table": ~inside,
+                                   "highlights": inside & hl.highlight,
+                                   "shadow edges": inside & hl.shadow_edge,
+                                   "rest of object": inside & ~hl.highlight & ~hl.shadow_edge}
+                        attributed.append((f"{t} | {name} | {filt} | {matte_name} | {mask}",
+                                           100 * ch,
+                                           attribution(res.image, want, changed, classes)))
                     print(f"| {t} | {name} | {filt} | {hard} | {matte_name} | {mask} "
                           f"| {100 * relight_err:.2f} % "
                           f"| {100 * err:.2f} % | {err / relight_err:.2f}× "
                           f"| {100 * ch:.2f} % ({int(changed.sum())}) | {bnd} | {took:.0f} |",
                           flush=True)
+    if attributed:
+        print("\nWhere the carve rows' changed-pixel error is (object: inside the matte > 0.5; "
+              "per class: changed px, own relative RMSE, share of the squared error, the changed "
+              "figure with that class replaced by the truth):")
+        names = list(attributed[0][2])
+        print("| scene | lights | filter | matte | local mask | changed | "
+              + " | ".join(names) + " |")
+        print("|---|---|---|---|---|---|" + "---|" * len(names))
+        for row, ch, att in attributed:
+            cells = [f"{n} px, {100 * o:.1f} %, {100 * sh:.0f} %, → {100 * f:.2f} %"
+                     for o, sh, f, n in att.values()]
+            print(f"| {row} | {ch:.2f} % | " + " | ".join(cells) + " |", flush=True)
     print(f"total {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     return 0
 
