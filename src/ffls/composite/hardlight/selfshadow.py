@@ -11,21 +11,23 @@ Here a pixel's value under a direction ω is modelled as
     I(ω) = V(ω) · L(ω) + (1 − V(ω)) · D(ω),
 
 with V ∈ {0, 1} the pixel's visibility of the light, L the smooth radiance it has where lit
-(shading) and D the level it keeps in the shadow (light bounced onto it).  Each of the K
-photos nearest the source classifies the pixel as lit or shadowed (`lit_labels`: its value
-against a robust log-linear fit of the pixel's lit values in the tangent plane of directions,
-an upper envelope; highlights are taken out first, `ffls.composite.hardlight.highlights`).
-The boundary between the two classes is taken to be a straight line in the gnomonic tangent
-plane (a great circle), and V at each of the source's sample directions is its posterior
-probability of lying on the lit side over all lines, each weighted by how well it explains
-the photos' labels (`posterior_visibility`) — the squared-error optimal estimate; a single
-fitted line (logistic regression) is sure of its side next to the boundary, and wrong there
-about half the time.  L and D are the barycentric blends of the photos' lit and shadow levels,
-each photo's missing one filled from the others (`relight_pixels`).  This is the "interpolate
-visibility, not radiance" idea of shadow fields (Zhou, Hu, Liu, Chen, Guo & Shum 2005,
-"Precomputed shadow fields for dynamic scenes", SIGGRAPH), where a shadow is a binary function
-of direction, applied per pixel to captured photos instead of to geometry.  Where the K photos
-agree (the pixel wholly lit or wholly in shadow around the source) the result is the blend.
+(shading) and D the level it keeps in the shadow (light bounced onto it).  Each of the K photos
+nearest the source classifies the pixel as lit or shadowed (`lit_labels`: its value against a
+robust log-linear fit of the pixel's lit values in the tangent plane of directions, an upper
+envelope; highlights are taken out first, `ffls.composite.hardlight.highlights`; the label is
+fractional where the value lies between the shadow level and the lit fit, a pixel the shadow's
+edge crosses).  The boundary between the two classes is taken to be a straight line in the
+gnomonic tangent plane (a great circle), and V at each of the source's sample directions is its
+posterior probability of lying on the lit side over all lines, each weighted by how well it
+explains the photos' labels (`posterior_visibility`) — the squared-error optimal estimate; a
+single fitted line (logistic regression) is sure of its side next to the boundary, and wrong
+there about half the time.  L and D are the barycentric blends of the photos' lit and shadow
+levels, each photo's missing one filled from the others (`relight_pixels`).  This is the
+"interpolate visibility, not radiance" idea of shadow fields (Zhou, Hu, Liu, Chen, Guo & Shum
+2005, "Precomputed shadow fields for dynamic scenes", SIGGRAPH), where a shadow is a binary
+function of direction, applied per pixel to captured photos instead of to geometry.  Where the K
+photos agree (the pixel wholly lit or wholly in shadow around the source) the result is the
+blend.
 """
 
 from __future__ import annotations
