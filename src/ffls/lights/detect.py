@@ -26,12 +26,11 @@ from ffls.imaging.windows import reduced_factor
 from ffls.lights.spheres import (
     SPHERES_VERSION,
     SpheresResult,
-    _fit_circle,
     _sample,
     fit_sphere,
     frame_centers,
     plane_defined,
-    radial_edges,
+    refine_circle,
 )
 from ffls.progress import ProgressCallback
 
@@ -284,32 +283,26 @@ def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_sc
 SIZE_RANGE = 3.0
 
 
-def refine_circle(image: NDArray, circle: Sequence[float],
-                  iterations: int = 3) -> tuple[float, float, float] | None:
-    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit)."""
-    u, v, r = (float(x) for x in circle)
-    for _ in range(iterations):
-        pts, _ = radial_edges(image, (u, v, r))
-        if len(pts) < 12:
-            return None
-        u, v, r = _fit_circle(pts)
-        if not (np.isfinite(r) and r > 1.0):
-            return None
-    return u, v, r
-
-
-
 # Where the centres of the spheres may lie off their common plane, beyond what the silhouettes'
 # depth error allows: a quarter of the radius (spheres not quite alike, an uneven table).
 PLANE_SLACK = 0.25
 # A silhouette whose radius is off by this many pixels (a pessimistic sub-pixel edge error)
 # moves the centre by eq. (1) along the line of sight by ‖C‖·δ/r; three of these are allowed.
 EDGE_ERROR_PX = 0.1
+# A glossy outline blends into what it reflects: its half-level edges sit a quarter to half a
+# pixel inside (eq. (1) depths 2–4 cm deep on the generalisation grid's 25–35 px spheres), up to
+# a pixel on a stage seen from 20° in 8-bit JPEG (a chrome sphere 1.0 R off the others' plane);
+# a shiny part of the object is 6 R off.
+GLOSSY_EDGE_ERROR_PX = 1.0
+# A glossy sphere's disc, as detected, is within this share of the size a sphere of the given
+# radius has at its refined centre (Hough circles of a glossy outline are a pixel or two off:
+# 6 % at 20° in JPEG); a shiny part of the object, fitted as one, was 30 % smaller.
+GLOSSY_SIZE_SHARE = 0.15
 
 
 def coplanar_evidence(
     centers: ArrayLike, radius: float, radii_px: ArrayLike, scores: ArrayLike | None = None,
-    up: ArrayLike | None = None,
+    up: ArrayLike | None = None, edge_error_px: float = EDGE_ERROR_PX,
 ) -> tuple[NDArray[np.bool_], FloatArray]:
     """Which sphere centres lie on the plane most of them share (the spheres stand on one table).
 
@@ -325,6 +318,8 @@ def coplanar_evidence(
     ----------
     centers : (K, 3) camera frame; radius : capture units; radii_px : (K,) image radii.
     scores : (K,) detection scores, optional; up : (3,) the stage's up axis, optional.
+    edge_error_px : float — the silhouette's edge error behind the depth tolerance
+        (`EDGE_ERROR_PX`; a glossy outline's is larger, `GLOSSY_EDGE_ERROR_PX`).
 
     Returns
     -------
@@ -343,7 +338,7 @@ def coplanar_evidence(
         return np.ones(k, dtype=bool), np.full(k, np.nan)
     dist_c = np.linalg.norm(C, axis=1)
     sight = C / dist_c[:, None]
-    depth_sigma = dist_c * EDGE_ERROR_PX / np.maximum(r_px, 1.0)
+    depth_sigma = dist_c * edge_error_px / np.maximum(r_px, 1.0)
     planes = []
     if up is not None:
         n = normalize(np.asarray(up, dtype=np.float64))
@@ -497,14 +492,16 @@ def candidate_record(circle: Sequence[float], score: float, reason: str | None) 
 
 
 # The piece of evidence a rejected candidate lacks (``"evidence"`` in its record), by its reason.
-EVIDENCE = (("less clean disc", "disc"), ("image radius", "size"), ("silhouette", "silhouette"),
+EVIDENCE = (("less clean disc", "disc"), ("image radius", "size"), ("not the size", "size"),
+            ("glossy sphere's highlights", "highlights"), ("silhouette", "silhouette"),
             ("off the plane", "plane"), ("shading does not follow", "shading"),
             ("colour", "colour"), ("best-scored", "count"), ("calibration", "calibration"))
 
 
 def evidence_of(reason: str | None) -> str | None:
-    """``"disc"``, ``"size"``, ``"silhouette"``, ``"plane"``, ``"shading"``, ``"colour"``,
-    ``"count"`` or ``"calibration"``: what a candidate rejected for `reason` lacks."""
+    """``"disc"``, ``"size"``, ``"highlights"`` (glossy), ``"silhouette"``, ``"plane"``,
+    ``"shading"``, ``"colour"``, ``"count"`` or ``"calibration"``: what a candidate rejected for
+    `reason` lacks."""
     if reason is None:
         return None
     return next((tag for key, tag in EVIDENCE if key in reason), "other")
@@ -593,7 +590,7 @@ def screen_spheres(
     is not a sphere.  (c) With `neutral`, its rg-chromaticity under each light, compared with
     the median of the others', must stay within `MAX_CHROMA_DIFFERENCE` (median over photos).
     At most `SCREEN_PHOTOS` photos (evenly spread) are read.  Hinted spheres are kept whatever
-    the evidence.
+    the evidence; glossy spheres found without hints bring their own (`_found_glossy`).
 
     Parameters
     ----------
@@ -611,7 +608,7 @@ def screen_spheres(
 
     params = params or LightsParams()
     k = len(spheres.spheres)
-    if spheres.hinted or k < 2 or len(photos) < 3:
+    if spheres.hinted or k < 2 or len(photos) < 3 or _found_glossy(spheres):
         return spheres
     # Indices, not a list of the photos: a photo may be made on access (`ScatteredPhotos`).
     keep = sorted(set(np.linspace(0, len(photos) - 1, min(len(photos), SCREEN_PHOTOS))
@@ -695,6 +692,14 @@ def screen_spheres(
     if not reasons or len(reasons) >= k:
         return spheres
     return drop_spheres(spheres, reasons, stage_origin, stage_up)
+
+
+def _found_glossy(spheres: SpheresResult) -> bool:
+    """The spheres were found as glossy ones (`detect_glossy_spheres`): their evidence is their
+    highlights — one per photo, reflecting one light with the others' (the refinement's
+    residuals) — not a Lambertian shading nor a neutral colour (a chrome sphere shows the
+    colours around it)."""
+    return any("glossy_refinement" in r for r in spheres.candidates)
 
 
 def drop_spheres(spheres: SpheresResult, reasons: dict[int, str],
@@ -974,6 +979,11 @@ def detect_spheres_for_capture(
                 pass
 
     reference = reference_exposure(paths)
+    if _glossy_without_hints(capture):
+        result = _detect_glossy(capture, paths, reference, max_photos, progress)
+        if cache_file is not None:
+            _write_detection(cache_file, result.percentile, result)
+        return limit_spheres(result, count, capture.stage.origin, capture.stage.up)
     shape = _photo_shape(paths)
     # Detection needs ~500 px across (Hough costs seconds per attempt on 1000 px); spheres of
     # 20 px radius in a 4000 px photo are 2.5 px there, below Hough's 3 px: photos that small
@@ -1005,13 +1015,213 @@ def detect_spheres_for_capture(
             problem = exc.problem
         raise CaptureError(problem, capture.root) from None
     if cache_file is not None:
-        from ffls.files import atomic_path, write_json_atomic
-
-        with atomic_path(cache_file.with_suffix(".npy")) as tmp:
-            with open(tmp, "wb") as fh:
-                np.save(fh, np.asarray(pct, dtype=np.float32))
-        write_json_atomic(cache_file, result.to_dict())
+        _write_detection(cache_file, pct, result)
     return limit_spheres(result, count, capture.stage.origin, capture.stage.up)
+
+
+def _write_detection(cache_file: Path, image: NDArray, result: SpheresResult) -> None:
+    """The detection cache: the result (JSON) and the image it was found in (.npy)."""
+    from ffls.files import atomic_path, write_json_atomic
+
+    with atomic_path(cache_file.with_suffix(".npy")) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.asarray(image, dtype=np.float32))
+    write_json_atomic(cache_file, result.to_dict())
+
+
+def _glossy_without_hints(capture) -> bool:
+    """``[spheres] kind = "glossy"`` and no circle hints: `ffls.lights.glossy_detect` finds
+    them (a mixed set, ``kinds``, needs hints)."""
+    return (getattr(capture.spheres, "kind", "matte") == "glossy"
+            and not capture.spheres.circles)
+
+
+def detect_glossy_spheres(
+    stack: NDArray, radius: float, K: ArrayLike, distortion: ArrayLike | None = None,
+    stage_origin: ArrayLike | None = None, stage_up: ArrayLike | None = None,
+    coplanar: bool = True,
+):
+    """Find glossy spheres without hints and fit their centres (`ffls.lights.glossy_detect`).
+
+    Candidates by their highlights and outline (`glossy_candidates`); each fitted by eq. (1)
+    on `log_max_image` (`ffls.lights.spheres.fit_sphere`); with `coplanar`, a candidate whose
+    centre is off the plane of the others' is not a sphere
+    (`ffls.lights.detect.coplanar_evidence`, as for matte spheres).  The silhouette's residual
+    is no evidence here (a glossy outline is ragged where it reflects what is behind it).  The
+    kept centres are then refined from the highlights and the shadows
+    (`refine_glossy_centres`).
+
+    Parameters
+    ----------
+    stack : (N, H, W) float — the photos' linear luminance (all of them, or an even spread).
+    radius : capture units; K, distortion : the camera; stage_origin, stage_up, coplanar : as
+        `ffls.lights.detect.detect_spheres`.
+
+    Returns
+    -------
+    SpheresResult — ``percentile`` is the log-maximum image; each kept sphere's candidate
+    record carries ``"glossy_refinement"`` (the fit's figures, `refine_glossy_centres`).
+
+    Raises
+    ------
+    CaptureError
+        No glossy sphere found or none could be fitted.
+    """
+    from ffls.lights.glossy_detect import (
+        glossy_candidates,
+        glossy_silhouette,
+        jsonable,
+        refine_glossy_centres,
+    )
+    from ffls.lights.spheres import Sphere, outline_circle
+
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    found, logmax, peaks = glossy_candidates(stack)
+    if not any(r is None for _, _, r in found):
+        raise CaptureError("no glossy spheres found in the photos (no disc holds one highlight "
+                           "per photo; give [spheres] circles hints in ffls.toml)")
+    cands = []
+    for c, score, reason in found:
+        rec = candidate_record(c, score, reason)
+        cands.append(rec)
+        if reason is not None:
+            continue
+        sph = glossy_silhouette(logmax, c, radius, K, dist, peaks)
+        if not np.all(np.isfinite(sph.center)):
+            rec["reason"] = "the silhouette fit diverged (non-finite centre)"
+            continue
+        rec["sphere_fit"] = sph
+        rec["center_camera"] = [float(x) for x in sph.center]
+    fitted = [r for r in cands if "sphere_fit" in r]
+
+    def plane_test(fitted: list[dict], edge_error_px: float, what: str) -> list[dict]:
+        on, dplane = coplanar_evidence(
+            [r["sphere_fit"].center for r in fitted], radius,
+            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up,
+            edge_error_px)
+        for r, ok, dd in zip(fitted, on, dplane, strict=True):
+            if np.isfinite(dd):
+                r["plane_distance_radii"] = float(dd)
+            if not ok:
+                r["reason"] = (f"its centre ({what}) is {dd:.1f} radii off the plane of the "
+                               "other spheres' centres (a round part of another size or "
+                               "height; [spheres] coplanar = false if the spheres stand at "
+                               "different heights)")
+        return [r for r in fitted if r["reason"] is None]
+
+    if coplanar and fitted:
+        # Eq. (1)'s glossy depths are centimetres off: a loose test first (a shiny part of the
+        # object is metres off), the strict one on the refined centres below.
+        fitted = plane_test(fitted, GLOSSY_EDGE_ERROR_PX, f"eq. 1 with radius {radius:g}")
+    if not fitted:
+        raise CaptureError("no glossy sphere's silhouette could be fitted")
+    _depth_from_plane(fitted)
+    silhouettes = {id(r): r["sphere_fit"] for r in fitted}
+    for attempt in range(2):
+        start = np.array([silhouettes[id(r)].center for r in fitted])
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        for r, c in zip(fitted, refined, strict=True):
+            old = silhouettes[id(r)]
+            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
+                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
+                                     old.edge_points)
+            r["center_camera"] = [float(v) for v in c]
+            r["glossy_refinement"] = jsonable(info)
+        if attempt or not coplanar or "refused" in info or len(fitted) < 4:
+            break
+        # The refined centres are millimetres right: the matte spheres' strict plane test, and
+        # the size a sphere of radius R has there against the disc the candidate was found
+        # at.  A shiny part of the object pulled into the floor's plane by the fit is the
+        # wrong size there.  A candidate either drops had pulled the floor; the rest are
+        # fitted again without it.
+        for r in fitted:
+            seen = float(r["circle_px"][2])
+            there = float(r["sphere_fit"].circle_px[2])
+            if abs(there - seen) > GLOSSY_SIZE_SHARE * there:
+                r["reason"] = (f"its disc ({seen:.1f} px) is not the size of a sphere of radius "
+                               f"{radius:g} where the highlights and shadows put it "
+                               f"({there:.1f} px): a shiny part of another size")
+        kept = [r for r in fitted if r["reason"] is None]
+        if len(kept) >= 4:
+            kept = plane_test(kept, EDGE_ERROR_PX, "fitted to the highlights and shadows")
+        if len(kept) == len(fitted) or len(kept) < 3:
+            break
+        fitted = kept
+    return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
+                            np.asarray(logmax, dtype=np.float32))
+
+
+def _depth_from_plane(fitted: list[dict]) -> None:
+    """A glossy sphere whose outline gave no fit (``edge_residual_px`` NaN: its centre is the
+    candidate circle's, whose radius is a pixel or two off — 15 cm of depth) is started on the
+    plane of the fitted ones' centres instead, along its line of sight: they stand on one
+    table.  Needs three fitted centres not in a line."""
+    good = [r["sphere_fit"].center for r in fitted if np.isfinite(r["sphere_fit"].edge_residual_px)]
+    if len(good) < 3 or not plane_defined(good):
+        return
+    P = np.array(good)
+    m = P.mean(axis=0)
+    n = np.linalg.svd(P - m)[2][2]
+    for r in fitted:
+        s = r["sphere_fit"]
+        if np.isfinite(s.edge_residual_px):
+            continue
+        sight = normalize(np.asarray(s.center, dtype=np.float64))
+        if abs(float(sight @ n)) < 0.05:
+            continue  # the plane seen edge-on fixes no depth
+        s.center = sight * float(n @ m) / float(sight @ n)
+
+
+def _detect_glossy(capture, paths: Sequence[Path], reference, max_photos: int,
+                   progress: ProgressCallback | None) -> SpheresResult:
+    """Glossy spheres without hints (`detect_glossy_spheres`) on a
+    stack of the photos' luminance (reduced when large: its K is scaled to match, and the
+    centres are camera-frame, so they hold at full size)."""
+    from ffls.imaging.linear import load_radiance
+    from ffls.lights.glossy_detect import stack_photos
+
+    done = [0]
+
+    def load(p: Path) -> NDArray:
+        lum = luminance(load_radiance(p, capture.camera.response, reference).radiance)
+        done[0] += 1
+        if progress:
+            progress(done[0], min(len(paths), max_photos))
+        return lum
+
+    stack, factor = stack_photos(paths, load, max_photos)
+    K = np.asarray(capture.camera.K, dtype=np.float64)
+    dist = np.asarray(capture.camera.distortion, dtype=np.float64)
+    full_shape = (int(round(stack.shape[1] * factor)), int(round(stack.shape[2] * factor)))
+    if factor > 1:
+        # Pixel centres at integers: u' = (u + 0.5) / f − 0.5.
+        S = np.array([[1 / factor, 0, 0.5 / factor - 0.5], [0, 1 / factor, 0.5 / factor - 0.5],
+                      [0, 0, 1]])
+        K_small = S @ K
+    else:
+        K_small = K
+    try:
+        result = detect_glossy_spheres(stack, capture.spheres.radius, K_small, dist,
+                                       stage_origin=capture.stage.origin,
+                                       stage_up=capture.stage.up,
+                                       coplanar=getattr(capture.spheres, "coplanar", True))
+    except CaptureError as exc:
+        raise CaptureError(exc.problem, capture.root) from None
+    if factor > 1:
+        import cv2
+
+        from ffls.lights.spheres import outline_circle
+
+        result.K, result.shape = K, full_shape
+        for s in result.spheres:
+            s.circle_px = outline_circle(s.center, s.radius, K, dist)
+        for rec in result.candidates:
+            u, v, r = rec["circle_px"]
+            rec["circle_px"] = [factor * (u + 0.5) - 0.5, factor * (v + 0.5) - 0.5, factor * r]
+        result.percentile = cv2.resize(np.asarray(result.percentile, np.float32),
+                                       (full_shape[1], full_shape[0]))
+    return result
 
 
 def _photo_shape(paths: Sequence[Path]) -> tuple[int, int] | None:
@@ -1041,7 +1251,9 @@ def _detection_key(capture, paths: Iterable[Path], max_photos: int, count: int |
                          cam.response, capture.spheres.radius,
                          None if capture.spheres.circles is None else list(capture.spheres.circles),
                          capture.stage.origin, capture.stage.up, max_photos,
-                         getattr(capture.spheres, "coplanar", True)]).encode())
+                         getattr(capture.spheres, "coplanar", True),
+                         # Glossy spheres without hints are found another way.
+                         *(["glossy"] if _glossy_without_hints(capture) else [])]).encode())
     for p in paths:
         h.update(f"{stamp_line(capture.relative_name(p), p)}\n".encode())
     return h.hexdigest()
