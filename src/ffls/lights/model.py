@@ -110,7 +110,12 @@ class LightsParams:
     sphere_albedo : float — the spheres' diffuse reflectance ρ, for absolute irradiance.
     unlit_margin : float or None — None fits every pixel of a sphere; a number keeps only
         the pixels whose normal has N·L > −margin (the lit side and a band past the
-        terminator).
+        terminator) in the joint fit of all spheres.  The deep unlit side holds nothing but
+        interreflections, and the object's there is not modelled at all: its lit face turned
+        to a sphere's dark side under a low light put five spheres' worst photo 0.50° off
+        (0.38° without them).  A real sphere's soft terminator reaches well past N·L = 0
+        (DiLiGenT's ball: median 1.11° with 0.35, 1.16° with 0.2, 1.44° with 0.1), so the
+        band is 0.35 (≈ 20° past the terminator); `docs/benchmarks.md` has the sweep.
     paper : bool — the paper's recipe instead (a baseline): eq. (2) per sphere by linear least
         squares on the lit pixels, then figure 5 (intersection of the rays, or their mean);
         no joint fit.  Combine with ``footprint="center"``, ``calibrate=False``.
@@ -163,7 +168,7 @@ class LightsParams:
     max_disagreement_deg: float = 3.0
     max_relative_rms: float = 0.03
     sphere_albedo: float = 1.0
-    unlit_margin: float | None = None
+    unlit_margin: float | None = 0.35
     paper: bool = False
     calibrate: bool = True
     calibration_photos: int = 24
