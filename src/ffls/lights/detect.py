@@ -374,6 +374,25 @@ def coplanar_evidence(
     return inl, dist / radius
 
 
+def plane_screen(fitted: list[dict], radius: float, stage_up, edge_error_px: float,
+                 what: str) -> list[dict]:
+    """`coplanar_evidence` on the fitted candidates: each off the plane gets its reason
+    (`what` says how its centre was found) and the distance; the others are returned."""
+    on, dplane = coplanar_evidence(
+        [r["sphere_fit"].center for r in fitted], radius,
+        [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up,
+        edge_error_px)
+    for r, ok, dd in zip(fitted, on, dplane, strict=True):
+        if np.isfinite(dd):
+            r["plane_distance_radii"] = float(dd)
+        if not ok:
+            r["reason"] = (f"its centre ({what}) is {dd:.1f} radii off the plane of the other "
+                           "spheres' centres (a round part of another size or height; "
+                           "[spheres] coplanar = false if the spheres stand at different "
+                           "heights)")
+    return [r for r in fitted if r["reason"] is None]
+
+
 def detect_spheres(
     percentile: NDArray,
     radius: float,
@@ -458,18 +477,8 @@ def detect_spheres(
                                f"the others' median {ref:.2f} px)")
         fitted = [r for r in fitted if r["reason"] is None]
     if not hints and coplanar and fitted:
-        on, dplane = coplanar_evidence(
-            [r["sphere_fit"].center for r in fitted], radius,
-            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up)
-        for r, ok, dd in zip(fitted, on, dplane, strict=True):
-            if np.isfinite(dd):
-                r["plane_distance_radii"] = float(dd)
-            if not ok:
-                r["reason"] = (f"its centre (eq. 1 with radius {radius:g}) is {dd:.1f} radii off "
-                               "the plane of the other spheres' centres (a round part of "
-                               "another size or height; [spheres] coplanar = false if the "
-                               "spheres stand at different heights)")
-        fitted = [r for r in fitted if r["reason"] is None]
+        fitted = plane_screen(fitted, radius, stage_up, EDGE_ERROR_PX,
+                              f"eq. 1 with radius {radius:g}")
     if count and not hints:
         for r in fitted[count:]:
             r["reason"] = f"beyond the {count} best-scored spheres asked for"
@@ -1096,19 +1105,7 @@ def detect_glossy_spheres(
     fitted = [r for r in cands if "sphere_fit" in r]
 
     def plane_test(fitted: list[dict], edge_error_px: float, what: str) -> list[dict]:
-        on, dplane = coplanar_evidence(
-            [r["sphere_fit"].center for r in fitted], radius,
-            [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up,
-            edge_error_px)
-        for r, ok, dd in zip(fitted, on, dplane, strict=True):
-            if np.isfinite(dd):
-                r["plane_distance_radii"] = float(dd)
-            if not ok:
-                r["reason"] = (f"its centre ({what}) is {dd:.1f} radii off the plane of the "
-                               "other spheres' centres (a round part of another size or "
-                               "height; [spheres] coplanar = false if the spheres stand at "
-                               "different heights)")
-        return [r for r in fitted if r["reason"] is None]
+        return plane_screen(fitted, radius, stage_up, edge_error_px, what)
 
     if coplanar and fitted:
         # Eq. (1)'s glossy depths are centimetres off: a loose test first (a shiny part of the

@@ -525,8 +525,8 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
         fit_center,
         fit_sphere,
         outline_circle,
+        outline_edges,
         radial_edges,
-        silhouette_outline,
     )
 
     circ = tuple(float(x) for x in circle)
@@ -560,12 +560,8 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
     try:
         center, res = fit_center(pts, radius, K, distortion, weights=wts)
         for _ in range(iterations):
-            outline = silhouette_outline(center, radius, K, distortion,
-                                         n=max(96, int(8 * np.pi * circ[2])))
-            u, v, r = outline_circle(center, radius, K, distortion)
-            centre_px = rays_to_pixels(center[None], K, distortion)[0]
-            pts, wts = radial_edges(logmax, (u, v, r), center_px=centre_px, outline=outline,
-                                    max_rim_falloff=np.inf)
+            pts, wts = outline_edges(logmax, center, radius, K, distortion, circ[2],
+                                     max_rim_falloff=np.inf)
             if len(pts) < 12:
                 return fallback
             center, res = fit_center(pts, radius, K, distortion, initial=center, weights=wts)

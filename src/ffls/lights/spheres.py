@@ -28,6 +28,7 @@ import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -783,6 +784,20 @@ def occluded_pixels(
     return [(int(r + j0), int(c + i0)) for r, c in zip(rows, cols, strict=True)]
 
 
+def outline_edges(image: NDArray, center: ArrayLike, radius: float, K: ArrayLike,
+                  distortion: ArrayLike | None, circle_radius_px: float, **edge_options: Any
+                  ) -> tuple[FloatArray, FloatArray]:
+    """`radial_edges` across the exact projected outline of the sphere at `center` (an ellipse
+    off the optical axis, bent by any lens distortion), `circle_radius_px` setting how many
+    profiles (8π r, at least 96); `edge_options` go to `radial_edges`."""
+    c = np.asarray(center, dtype=np.float64)
+    outline = silhouette_outline(c, radius, K, distortion,
+                                 n=max(96, int(8 * np.pi * circle_radius_px)))
+    u, v, r = outline_circle(c, radius, K, distortion)
+    centre_px = rays_to_pixels(c[None], K, distortion)[0]
+    return radial_edges(image, (u, v, r), center_px=centre_px, outline=outline, **edge_options)
+
+
 def fit_sphere(
     image: NDArray, circle: Sequence[float], radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, iterations: int = 3,
@@ -819,16 +834,12 @@ def fit_sphere(
         raise ValueError("too few silhouette edge points")
     center, res = fit_center(pts, radius, K, distortion, weights=wts)
     for _ in range(iterations):
-        outline = silhouette_outline(center, radius, K, distortion,
-                                     n=max(96, int(8 * np.pi * circ[2])))
-        u, v, r = outline_circle(center, radius, K, distortion)
-        centre_px = rays_to_pixels(center[None], K, distortion)[0]
-        pts, wts = radial_edges(image, (u, v, r), center_px=centre_px, outline=outline,
-                                max_rim_falloff=falloff, min_contrast=contrast)
+        pts, wts = outline_edges(image, center, radius, K, distortion, circ[2],
+                                 max_rim_falloff=falloff, min_contrast=contrast)
         if len(pts) < 12 and (falloff, contrast) != (np.inf, 0.02):
             falloff, contrast = np.inf, 0.02  # as above, met only on the exact outline
-            pts, wts = radial_edges(image, (u, v, r), center_px=centre_px, outline=outline,
-                                    max_rim_falloff=falloff, min_contrast=contrast)
+            pts, wts = outline_edges(image, center, radius, K, distortion, circ[2],
+                                     max_rim_falloff=falloff, min_contrast=contrast)
         if len(pts) < 12:
             raise ValueError("too few silhouette edge points")
         center, res = fit_center(pts, radius, K, distortion, initial=center, weights=wts)
