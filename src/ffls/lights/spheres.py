@@ -43,8 +43,9 @@ from ffls.conventions import (
 FloatArray = NDArray[np.float64]
 
 # 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce;
-# 8: glossy spheres found without hints, sub-pixel peaks of small highlights
-SPHERES_VERSION = 8
+# 8: glossy spheres found without hints, sub-pixel peaks of small highlights;
+# 9: refine_circle iterates to convergence
+SPHERES_VERSION = 9
 
 
 # --------------------------------------------------------------------------------------------
@@ -331,17 +332,33 @@ def _line_fit(t: FloatArray, y: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 
 def refine_circle(image: NDArray, circle: Sequence[float],
-                  iterations: int = 3) -> tuple[float, float, float] | None:
-    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit)."""
-    u, v, r = (float(x) for x in circle)
+                  iterations: int = 10, tol_px: float = 0.05
+                  ) -> tuple[float, float, float] | None:
+    """Re-fit a rough circle to sub-pixel edges along radial profiles (algebraic circle fit).
+
+    Each profile reaches a tenth of the radius about the circle, so a start 15 % off the disc
+    (a Hough circle from a 1/8 decode: 212 px for 253) finds only part of the outline and
+    gets there in several steps, not always monotonically (measured: 168, 227, 229, 197, 247,
+    252.5 px).  It iterates until the circle moves by less than `tol_px`, and returns the
+    fit of the profiles that found the most edges (the whole outline: 3396 of them there,
+    against 182–982 on the way).
+    """
+    cur = tuple(float(x) for x in circle)
+    best: tuple[int, tuple[float, float, float]] | None = None
     for _ in range(iterations):
-        pts, _ = radial_edges(image, (u, v, r))
+        pts, _ = radial_edges(image, cur)
         if len(pts) < 12:
-            return None
-        u, v, r = _fit_circle(pts)
-        if not (np.isfinite(r) and r > 1.0):
-            return None
-    return u, v, r
+            break
+        fitted = _fit_circle(pts)
+        if not (np.isfinite(fitted[2]) and fitted[2] > 1.0):
+            break
+        if best is None or len(pts) > best[0]:
+            best = (len(pts), fitted)  # the fit of the profiles that found the most edges
+        moved = max(abs(a - b) for a, b in zip(fitted, cur, strict=True))
+        cur = fitted
+        if moved < tol_px:
+            break
+    return None if best is None else best[1]
 
 
 # --------------------------------------------------------------------------------------------
