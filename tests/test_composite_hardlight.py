@@ -49,10 +49,13 @@ def _slab(origin, d, lo, hi):
     return np.where(hit, tn, np.inf), axis
 
 
-def render(with_box: bool, direction, irradiance: float = 1.0) -> np.ndarray:
-    """(H, W, 3) radiance under one directional light of irradiance E (no interreflection)."""
+def render(with_box: bool, direction, irradiance: float = 1.0,
+           offset: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """(H, W, 3) radiance under one directional light of irradiance E (no interreflection),
+    each pixel sampled at its centre shifted by `offset` (du, dv) pixels."""
     stage = stage_frame()
     vv, uu = np.mgrid[0:H, 0:W].astype(float)
+    vv, uu = vv + offset[1], uu + offset[0]
     K = cv.intrinsic_matrix(FX, FX, (W - 1) / 2, (H - 1) / 2)
     rays = stage.directions_to_stage(cv.pixels_to_rays(np.stack([uu.ravel(), vv.ravel()], 1), K))
     light = cv.normalize(np.asarray(direction, float))
@@ -291,3 +294,34 @@ def test_cli_hard_light_option(scene, tmp_path):
     want = composite_captures(scene["object"], scene["surface"], scene["bg"], scene["env"],
                               hard_light="carve", cache=False).image
     np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+
+
+def test_subpixel_shadow_edges_carve_the_hull_to_its_size(scene):
+    """Carving "between four lit pixel centres" leaves the hull up to a pixel fat all round,
+    so its shadow under the sun is too large; the edge at the ½ iso-line of the ratio's lit
+    coverage (`lit_coverage`, bilinear) carves to the box's size (known truth: the box's
+    shadow ray cast under the sun; the photos are pixel areas, 3 × 3 samples a pixel, so an
+    edge crossing a pixel leaves it partly lit).  Measured: shadow area 1.08× the
+    truth's (IoU 0.924) with pixel edges, 0.97× (IoU 0.932) with sub-pixel ones."""
+    dirs = scene["dirs"]
+    plane = hl.table_plane(cv.intrinsic_matrix(FX, FX, (W - 1) / 2, (H - 1) / 2), stage_frame(),
+                           (W, H), TABLE_Z)
+    offs = [(du, dv) for du in (-1 / 3, 0.0, 1 / 3) for dv in (-1 / 3, 0.0, 1 / 3)]
+    photos = np.stack([np.mean([render(True, d, offset=o) for o in offs], axis=0)
+                       for d in dirs]).sum(-1)
+    table = np.stack([render(False, d) for d in dirs]).sum(-1)
+    matte = silhouette().astype(np.float32)
+    known = hl.table_mask(plane, matte, None)[None] & (table > 0)
+    ratio = np.where(known, photos / np.maximum(table, 1e-12), 1.0)
+    lit = hl.lit_masks(ratio, known, erode_px=0)
+    shade = hl.shade_masks(ratio, known)
+    on_table = hl.table_mask(plane, matte, None, 0)
+    want = (render(True, SUN)[..., 0] == 0) & on_table
+    out = {}
+    for name, cover in (("pixel", None), ("subpixel", hl.lit_coverage(ratio, known, shade))):
+        hull = hl.carve_hull(plane, matte, dirs, lit, coverage=cover)
+        hit, _ = hl.first_hits(hull, plane.points.reshape(-1, 3), SUN)
+        got = hit.reshape(H, W) & on_table
+        out[name] = (got.sum() / want.sum(), (got & want).sum() / (got | want).sum())
+    assert abs(out["subpixel"][0] - 1.0) < 0.5 * abs(out["pixel"][0] - 1.0), out
+    assert out["subpixel"][1] > out["pixel"][1], out

@@ -169,3 +169,120 @@ def test_unmatched_highlights_stay_blended():
     spots = [hh.highlight_spots(img_a), hh.highlight_spots(img_b), []]
     got = hh.morph_highlights(spots, np.array([0.5, 0.5, 0.0]), shape)
     np.testing.assert_allclose(got, 0.5 * img_a + 0.5 * img_b, atol=1e-12)
+
+
+def _pixel_spot(centre, shape, sigma, mass):
+    """(H, W) an isotropic Gaussian glint of `mass` integrated over each pixel's area
+    (exact: a product of error-function differences), centred at (u, v) `centre`."""
+    from scipy.special import erf
+
+    h, w = shape
+
+    def axis(n, c):
+        e = np.arange(n + 1) - 0.5
+        return 0.5 * np.diff(erf((e - c) / (np.sqrt(2) * sigma)))
+
+    return mass * np.outer(axis(h, centre[1]), axis(w, centre[0]))
+
+
+def test_a_glint_narrower_than_a_pixel_drawn_from_its_moments():
+    """A glint of σ = 0.25 px moving 16 px per radian: the photos' pixel footprints are
+    those of a point at their own sub-pixel phase, which a spline shift of their pixels
+    cannot move (it rings and spreads); drawn as a Gaussian of the spot's energy and its
+    moments less the pixel's own (Sheppard), integrated over the pixels, it is the truth's
+    footprint (known: the pixel integral at the sample's exact position).
+    Measured: error 0.11 (Gaussian) against 0.29 (spline) of the truth's norm."""
+    dirs, sd, tri, b = _photos_and_sun()
+    a = np.array([[16.0, 4.0], [-3.0, 15.0]])
+    shape = (30, 30)
+
+    def centre_of(d):
+        return np.array([15.3, 14.6]) + a @ ss.tangent_coordinates(d[None], SUN)[0]
+
+    imgs = [np.repeat(_pixel_spot(centre_of(d), shape, 0.25, 6.0)[..., None], 3, axis=2) / 3
+            for d in dirs]
+    spots = [hh.highlight_spots(np.where(im > 1e-3, im, 0.0)) for im in imgs]
+    errs = {"spline": [], "gaussian": []}
+    norm = []
+    for s0 in range(0, len(sd), 4):
+        truth = _pixel_spot(centre_of(sd[s0]), shape, 0.25, 6.0)
+        norm.append(np.linalg.norm(truth))
+        for model in errs:
+            got = hh.morph_highlights([spots[j] for j in tri[s0]], b[s0], shape,
+                                      shape_model=model).sum(-1)
+            errs[model].append(np.linalg.norm(got - truth))
+    rel = {m: float(np.sum(e) / np.sum(norm)) for m, e in errs.items()}
+    assert rel["gaussian"] < 0.5 * rel["spline"], rel
+    assert rel["gaussian"] < 0.25, rel
+
+
+def test_spot_moments_remove_the_pixels_own_spread():
+    """A Gaussian of σ = 0.8 px integrated over the pixels: its pixels' second moment is
+    σ² + 1/12; `spot_moments` gives back σ² (to 2 %)."""
+    img = np.repeat(_pixel_spot((10.4, 9.7), (21, 21), 0.8, 1.0)[..., None], 3, axis=2)
+    (sp,) = hh.highlight_spots(img)
+    cov = hh.spot_moments(sp)
+    np.testing.assert_allclose(np.diag(cov), [0.64, 0.64], rtol=0.02)
+    assert abs(cov[0, 1]) < 0.01
+
+
+def test_a_glint_missing_from_a_triangle_photo_moves_along_its_track():
+    """A glint that only shows for light directions on one side of a line through the
+    tangent plane (it leaves the surface at a rim): at the sun's centre two photos of the
+    triangle miss it, so `morph_highlights` cannot match it and leaves the third photo's copy
+    where that photo has it; `morph_tracked` moves it along its track through the 12 photos
+    (an affine fit) — known truth: its position at the sample direction (measured: 0.02 px
+    off against 1.49 px)."""
+    dirs, sd, tri, b = _photos_and_sun()
+    x = ss.tangent_coordinates(dirs, SUN)
+    a = np.array([[16.0, 4.0], [-3.0, 15.0]])
+    shape = (40, 40)
+    s0 = int(np.argmin(np.linalg.norm(ss.tangent_coordinates(sd, SUN), axis=1)))
+    js, bs = tri[s0], b[s0]
+    # The glint shows where n·x > c: on the side of the triangle's photo `keep` only.
+    keep = int(js[np.argmax(bs)])
+    others = [int(j) for j in js if j != keep]
+    n = cv.normalize(np.append(x[keep] - x[others].mean(axis=0), 0.0))[:2]
+    c = float(np.max(x[others] @ n)) + 0.3 * float(x[keep] @ n - np.max(x[others] @ n))
+    seen = x @ n > c
+    assert seen[keep] and not seen[others].any() and seen.sum() >= 3
+
+    def centre_of(xx):
+        return np.array([20.0, 20.0]) + a @ xx
+
+    imgs = [np.repeat(_pixel_spot(centre_of(x[k]), shape, 0.8, 5.0)[..., None], 3, axis=2)
+            if seen[k] else np.zeros(shape + (3,)) for k in range(len(dirs))]
+    spots = [hh.highlight_spots(np.where(im > 1e-3, im, 0.0)) for im in imgs]
+    tracks = hh.track_spots(spots, x)
+    assert len(tracks[(keep, 0)]) == seen.sum()  # found in every photo that shows it
+    xs = ss.tangent_coordinates(sd[s0:s0 + 1], SUN)[0]
+    want = centre_of(xs)
+    vv, uu = np.mgrid[0:shape[0], 0:shape[1]]
+
+    def centroid(img):
+        return np.array([(uu * img).sum(), (vv * img).sum()]) / img.sum()
+
+    old = hh.morph_highlights([spots[j] for j in js], bs, shape).sum(-1)
+    new = hh.morph_tracked(spots, tracks, x, js, bs, xs, shape).sum(-1)
+    e_old = float(np.linalg.norm(centroid(old) - want))
+    e_new = float(np.linalg.norm(centroid(new) - want))
+    assert e_new < 0.3 and e_new < 0.25 * e_old, (e_new, e_old)
+    np.testing.assert_allclose(new.sum(), old.sum(), rtol=1e-3)  # the same energy, moved
+
+
+
+def test_a_firefly_in_a_shadow_is_dropped_a_glint_on_a_lit_surface_kept():
+    """`lit_spots`: a one-pixel spot whose surroundings are as dark as a shadow (a render's
+    firefly: the light does not reach that surface, so it cannot glint there) is left out; a
+    glint of the same energy on a lit surface is kept."""
+    shape = (30, 30)
+    where = np.ones(shape, dtype=bool)
+    diffuse = np.full(shape, 0.3)
+    diffuse[:, :12] = 0.01  # a shadow over the left part
+    img = np.zeros(shape + (3,))
+    img[10, 5] = 0.2  # in the shadow: a firefly
+    img[10, 20] = 0.2  # on the lit part: a glint
+    spots = hh.highlight_spots(img)
+    assert len(spots) == 2
+    kept = hh.lit_spots(spots, diffuse, where, 0.25 * float(np.quantile(diffuse, 0.9)))
+    assert [tuple(np.rint(s.centre).astype(int)) for s in kept] == [(20, 10)]

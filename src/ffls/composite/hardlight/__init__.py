@@ -25,7 +25,8 @@ carve``):
    carving (Savarese, Andreetto, Rushmeier, Bernardini & Perona 2007, "3D reconstruction by
    shadow carving: theory and practical evaluation", IJCV 71): a point that lets light through
    to the table cannot be part of the object.  Table points the camera does not see carve
-   nothing.
+   nothing.  Where a pixel is partly lit the shadow's edge is placed inside it, at the ½
+   iso-line of the pixels' lit coverage (`lit_coverage`).
 4. **The hard light's ratio** (`transfer`, `warp_ratios`): for each sample direction ω of the
    source and each table pixel g, the ray g + tω is marched through the hull.  If it hits the
    hull at p, g is in the source's shadow, and its ratio is read in each of the three photos
@@ -37,7 +38,11 @@ carve``):
 5. **The object's own pixels**, from the 12 photos nearest the source (the hull is too coarse on
    the object's own surfaces to say which of them a point shadows): each photo's highlights are
    split off and *moved* to where the source puts them, each spot to the barycentric blend of
-   its matched spots' centroids (`highlights`, `morph_highlights`); the rest is
+   its matched spots' centroids (`highlights`, `morph_highlights`), or where its track through
+   the 12 photos puts it when a photo of the triangle misses it (`track_spots`,
+   `morph_tracked`), drawn as a Gaussian of its energy and sub-pixel moments integrated over
+   the pixels (`spot_moments`); spots on a surface the photo's light leaves dark are a
+   render's fireflies and are dropped (`lit_spots`); the rest is
    ``V · L + (1 − V) · D``, the visibility V of the source's directions interpolated from the
    photos' lit / shadowed labels as the posterior over straight boundaries in the tangent plane
    of directions (`selfshadow`, `relight_pixels`), instead of the blend of three photos, which
@@ -54,14 +59,19 @@ from ffls.composite.hardlight.carve import (
     Hull,
     carve_hull,
     first_hits,
+    lit_coverage,
     lit_masks,
 )
 from ffls.composite.hardlight.driver import HardLightTerms, hard_light_terms
 from ffls.composite.hardlight.highlights import (
     Spot,
     highlight_spots,
+    lit_spots,
     morph_highlights,
+    morph_tracked,
     specular_excess,
+    spot_moments,
+    track_spots,
 )
 from ffls.composite.hardlight.plane import (
     Plane,
@@ -112,9 +122,12 @@ __all__ = [
     "ground_sample_distance",
     "hard_light_terms",
     "highlight_spots",
+    "lit_coverage",
     "lit_labels",
     "lit_masks",
+    "lit_spots",
     "morph_highlights",
+    "morph_tracked",
     "posterior_visibility",
     "ratio_photo",
     "relight_pixels",
@@ -127,8 +140,10 @@ __all__ = [
     "source_samples",
     "specular_excess",
     "split_concentrated",
+    "spot_moments",
     "table_mask",
     "table_plane",
     "tangent_coordinates",
+    "track_spots",
     "warp_ratios",
 ]

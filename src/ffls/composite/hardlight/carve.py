@@ -20,6 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 from ffls.composite.hardlight.plane import (
     Plane,
     ground_sample_distance,
+    sample_bilinear,
     sample_floor,
     sample_nearest,
 )
@@ -91,7 +92,7 @@ def lit_masks(ratios: NDArray, known: NDArray[np.bool_], lit_ratio: float = DEFA
 def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray[np.bool_],
                voxel: float | None = None, max_height: float | None = None,
                min_elevation_deg: float = 3.0, tolerance_deg: float = 0.0,
-               votes: int = 1) -> Hull:
+               votes: int = 1, coverage: NDArray | None = None) -> Hull:
     """The object as the points in the camera's matte cone that shade no lit table pixel.
 
     Parameters
@@ -109,6 +110,17 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
         shadow would stay on lit table pixels if the light were that much off (`_survivors`).
     votes : lights that must agree before a point is carved (1: any; more resists a few
         lights with gross direction errors).
+    coverage : (N, H, W) float in [0, 1] or None — each table pixel's lit fraction
+        (`lit_coverage`).  With it a point is also carved where one of the four pixels
+        around its shadow is partly lit (the edge crosses it), the bilinear interpolation of
+        the coverage there exceeds ½ and at least two of the four are lit: the shadow's edge
+        located to a fraction of a pixel (the ½ iso-line of the pixels' area coverage)
+        instead of "between four lit pixel centres", which leaves the hull up to a pixel fat
+        all round.  Where all four are wholly lit or shadowed (an aliased edge) nothing says
+        where between their centres it is, and the conservative rule stays: carving keeps
+        the intersection of all lights' verdicts, so an edge guessed too far inside would
+        thin the hull with every light.  The two-lit-pixels rule keeps one noisy pixel inside
+        a shadow from carving.
 
     Returns
     -------
@@ -150,7 +162,8 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
         xs = np.arange(x0, min(int(shape[0]), x0 + max(1, (1 << 19) // max(nyz, 1))))
         grid = np.concatenate([np.repeat(xs, nyz)[:, None], np.tile(yz, (len(xs), 1))], axis=1)
         alive = _survivors(plane, grid, origin, voxel, inside, d, lit, depth,
-                           np.radians(tolerance_deg), votes)
+                           np.radians(tolerance_deg), votes,
+                           coverage=None if coverage is None else coverage[use])
         occ[alive[:, 0], alive[:, 1], alive[:, 2]] = True
     return Hull(occ, origin, float(voxel))
 
@@ -158,7 +171,7 @@ def carve_hull(plane: Plane, matte: NDArray, directions: ArrayLike, lit: NDArray
 def _survivors(plane: Plane, grid: NDArray[np.int64], origin: NDArray, step: float,
                cone: NDArray[np.bool_], directions: NDArray, lit: NDArray[np.bool_],
                depth: NDArray | None = None, tolerance_rad: float = 0.0, votes: int = 1,
-               chunk: int = 1 << 18) -> NDArray[np.int64]:
+               chunk: int = 1 << 18, coverage: NDArray | None = None) -> NDArray[np.int64]:
     """The voxels (M, 3) of `grid` inside the camera `cone` whose shadow lands on a `lit`
     pixel under fewer than `votes` lights.
 
@@ -168,6 +181,9 @@ def _survivors(plane: Plane, grid: NDArray[np.int64], origin: NDArray, step: flo
     """
     keep = []
     gsd = max(ground_sample_distance(plane), 1e-12)
+    # Pixels the shadow's edge crosses (partly lit): only they say where between two pixel
+    # centres the edge is.
+    partial = None if coverage is None else (coverage > 0.05) & (coverage < 0.95)
     for s0 in range(0, len(grid), chunk):
         gi = grid[s0:s0 + chunk]
         p = origin + gi * step
@@ -182,6 +198,9 @@ def _survivors(plane: Plane, grid: NDArray[np.int64], origin: NDArray, step: flo
             g = q - (h / directions[i, 2])[:, None] * directions[i][None]
             uv = plane.to_pixels(g)
             hit = sample_floor(lit[i], uv)
+            if coverage is not None:
+                hit |= (sample_bilinear(coverage[i], uv, 0.0) > 0.5) & (
+                    _lit_corners(lit[i], uv) >= 2) & sample_any(partial[i], uv)
             if tolerance_rad > 0 and depth is not None:
                 need = h * tolerance_rad / directions[i, 2] ** 2 / gsd
                 hit &= sample_nearest(depth[i], uv, 0.0) > need
@@ -190,6 +209,41 @@ def _survivors(plane: Plane, grid: NDArray[np.int64], origin: NDArray, step: flo
             alive, count = alive[~out], count[~out]
         keep.append(gi[alive])
     return np.concatenate(keep) if keep else np.zeros((0, 3), dtype=np.int64)
+
+
+def _lit_corners(mask: NDArray[np.bool_], uv: NDArray) -> NDArray[np.int64]:
+    """How many of the four pixels around each (M, 2) point are set in `mask` (0 off it)."""
+    h, w = mask.shape
+    u, v = uv[..., 0], uv[..., 1]
+    ok = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u < w - 1) & (v >= 0) & (v < h - 1)
+    iu = np.floor(np.where(ok, u, 0)).astype(np.int64)
+    iv = np.floor(np.where(ok, v, 0)).astype(np.int64)
+    n = (mask[iv, iu].astype(np.int64) + mask[iv, iu + 1] + mask[iv + 1, iu]
+         + mask[iv + 1, iu + 1])
+    return np.where(ok, n, 0)
+
+
+def sample_any(mask: NDArray[np.bool_], uv: NDArray) -> NDArray[np.bool_]:
+    """Whether any of the four pixels around each (M, 2) point is set in `mask` (False off
+    the image)."""
+    return _lit_corners(mask, uv) > 0
+
+
+def lit_coverage(ratios: NDArray, known: NDArray[np.bool_], shade: NDArray[np.bool_]
+                 ) -> NDArray[np.float32]:
+    """(N, H, W) — each table pixel's lit fraction under light i, from its ratio r_i: a pixel
+    a fraction f of which is in the object's shadow has ``r = 1 − f (1 − d)``, d the shadow's
+    own level (light bounced into it; here the median ratio over the pixels `shade` (N, H, W)
+    certainly in the shadow), so ``1 − f = (r − d) / (1 − d)``, clipped to [0, 1]; 0 where the
+    ratio is not `known`."""
+    r = np.asarray(ratios, dtype=np.float64)
+    out = np.zeros(r.shape, dtype=np.float32)
+    for i in range(len(r)):
+        d = float(np.median(r[i][shade[i]])) if shade[i].any() else 0.0
+        d = min(max(d, 0.0), 0.9)
+        kn = known if known.ndim == 2 else known[i]
+        out[i] = np.where(kn, np.clip((r[i] - d) / (1.0 - d), 0.0, 1.0), 0.0)
+    return out
 
 
 def first_hits(hull: Hull, starts: NDArray[np.float64], direction: NDArray[np.float64],

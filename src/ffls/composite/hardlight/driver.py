@@ -8,10 +8,28 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.composite.hardlight.carve import DEFAULT_LIT_RATIO, Hull, carve_hull, lit_masks
-from ffls.composite.hardlight.highlights import highlight_spots, morph_highlights, specular_excess
+from ffls.composite.hardlight.carve import (
+    DEFAULT_LIT_RATIO,
+    Hull,
+    carve_hull,
+    lit_coverage,
+    lit_masks,
+)
+from ffls.composite.hardlight.highlights import (
+    highlight_spots,
+    lit_spots,
+    morph_highlights,
+    morph_tracked,
+    specular_excess,
+    track_spots,
+)
 from ffls.composite.hardlight.plane import Plane, table_mask
-from ffls.composite.hardlight.selfshadow import DEFAULT_NEIGHBOURS, relight_pixels
+from ffls.composite.hardlight.selfshadow import (
+    DEFAULT_CONTRAST,
+    DEFAULT_NEIGHBOURS,
+    relight_pixels,
+    tangent_coordinates,
+)
 from ffls.composite.hardlight.split import (
     DEFAULT_RADIANCE_RATIO,
     HardLight,
@@ -65,6 +83,8 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
                      tolerance_deg: float = 0.0, votes: int = 1,
                      object_pixels: str = "visibility",
                      neighbours: int = DEFAULT_NEIGHBOURS,
+                     highlight_shape: str = "gaussian", highlight_track: bool = True,
+                     fireflies: str = "drop", edges: str = "subpixel",
                      chunk: int = 16) -> HardLightTerms | None:
     """Split off `env`'s hard light and relight it by shadow carving (module docstring).
 
@@ -81,6 +101,14 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
         lit/shadowed boundary located among the `neighbours` photos nearest the source,
         `ffls.composite.hardlight.selfshadow`) or ``"blend"`` (the three photos around each
         sample direction blended linearly).
+    highlight_shape : ``"gaussian"`` (a moved glint drawn from its energy and sub-pixel
+        moments) or ``"spline"`` (its pixels shifted), `ffls.composite.hardlight.highlights`.
+    highlight_track : move a spot that a photo of the triangle misses along its track through
+        the `neighbours` photos (`track_spots`) instead of leaving it in place.
+    fireflies : ``"drop"`` the spots on a surface their photo's light leaves dark
+        (`lit_spots`), or ``"keep"`` them.
+    edges : ``"subpixel"`` (a partly lit table pixel places the shadow's edge inside it when
+        carving, `lit_coverage`) or ``"pixel"`` (between lit pixel centres only).
 
     Returns
     -------
@@ -89,6 +117,8 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
     from ffls.relight.combine import relight_field
     from ffls.relight.weights import interpolation_weights, triangulate
 
+    if edges not in ("subpixel", "pixel"):
+        raise ValueError(f"edges must be 'subpixel' or 'pixel', got {edges!r}")
     dirs = np.asarray(object_directions, dtype=np.float64).reshape(-1, 3)
     n = len(dirs)
     light = split_concentrated(env, 2 * np.pi / max(n, 1), radiance_ratio, domain)
@@ -123,7 +153,9 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
     rs = np.where(known, o_sum / np.maximum(s_sum, 1e-12), 1.0)
     lit = lit_masks(rs, known, lit_ratio, erode_px=0)
     shade = shade_masks(rs, known, lit_ratio)
-    hull = carve_hull(plane, matte, dirs, lit, voxel, tolerance_deg=tolerance_deg, votes=votes)
+    cover = lit_coverage(rs, known, shade) if edges == "subpixel" else None
+    hull = carve_hull(plane, matte, dirs, lit, voxel, tolerance_deg=tolerance_deg, votes=votes,
+                      coverage=cover)
 
     # Every source as a disc of `samples` directions, each with its own triangle.
     sd, se = source_samples(light, samples)
@@ -158,7 +190,8 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
     if object_pixels == "visibility":
         obj_lin, *classes = _object_pixels(obj_lin, a[..., 0] > 0, light, samples, sd, se, dirs,
                                            around, shares, object_field, object_index, inv_e,
-                                           neighbours)
+                                           neighbours, highlight_shape, highlight_track,
+                                           fireflies)
     elif object_pixels != "blend":
         raise ValueError(f"object_pixels must be 'visibility' or 'blend', got {object_pixels!r}")
     obj = a * obj_lin + (1 - a) * (surf_lin + diff)
@@ -169,8 +202,9 @@ def hard_light_terms(env: EnvMap, object_field, object_index: NDArray[np.int64],
 def _object_pixels(blend: NDArray, where: NDArray[np.bool_], light: HardLight, samples: int,
                    sd: NDArray, se: NDArray, dirs: NDArray, around: NDArray, shares: NDArray,
                    object_field, object_index: NDArray[np.int64], inv_e: NDArray,
-                   neighbours: int) -> tuple[NDArray[np.float64], NDArray[np.bool_],
-                                             NDArray[np.bool_]]:
+                   neighbours: int, highlight_shape: str = "gaussian", tracked: bool = True,
+                   fireflies: str = "drop"
+                   ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_]]:
     """`blend` (H, W, 3) with the pixels `where` relit per source from its `neighbours`
     nearest photos: highlights moved (`morph_highlights`), the rest by visibility
     (`relight_pixels`); and the (H, W) masks of pixels with a highlight / a shadow edge."""
@@ -199,11 +233,27 @@ def _object_pixels(blend: NDArray, where: NDArray[np.bool_], light: HardLight, s
         spots = {}
         for j in np.unique(tri[b > 0]):
             shiny[pix[spec[j].sum(-1) > 0]] = True
+        for j in (range(len(ks)) if tracked else np.unique(tri[b > 0])):
             img = np.zeros((h * w, 3))
             img[pix] = spec[j]
             spots[int(j)] = highlight_spots(img.reshape(h, w, 3))
+            if fireflies == "drop":
+                dif = np.zeros(h * w)
+                dif[pix] = (vals[j] - spec[j]).sum(-1)
+                spots[int(j)] = lit_spots(spots[int(j)], dif.reshape(h, w), where,
+                                          DEFAULT_CONTRAST * float(np.quantile(dif[pix], 0.9)))
+        if tracked:
+            xk = tangent_coordinates(dirs[ks], src.centre)
+            xs = tangent_coordinates(sd[sl], src.centre)
+            all_spots = [spots[j] for j in range(len(ks))]
+            tracks = track_spots(all_spots, xk)
         for s, (js, bs) in enumerate(zip(tri, b, strict=True)):
-            moved = morph_highlights([spots.get(int(j), []) for j in js], bs, (h, w))
+            if tracked:
+                moved = morph_tracked(all_spots, tracks, xk, js, bs, xs[s], (h, w),
+                                      shape_model=highlight_shape)
+            else:
+                moved = morph_highlights([spots.get(int(j), []) for j in js], bs, (h, w),
+                                         shape_model=highlight_shape)
             relit += se[sl][s] * moved.reshape(-1, 3)[pix]
         acc += relit
     out.reshape(-1, 3)[pix] = acc
