@@ -172,10 +172,9 @@ def test_split_takes_a_small_sun_and_leaves_a_broad_source():
     assert len(hl.split_concentrated(broad, 2 * np.pi / 100).directions) == 0
 
 
-def test_carved_hull_casts_the_shadow_between_captured_directions(scene):
-    """The hull's shadow under the sun (≥ 4° from every photo's light) against the box's."""
-    dirs = scene["dirs"]
-    assert np.min(cv.angle_between_deg(dirs, SUN)) > 3.0
+def _carving_inputs(dirs):
+    """The table plane, the matte, and the photo/table ratio with where it is known, of the
+    box scene rendered under `dirs`."""
     plane = hl.table_plane(cv.intrinsic_matrix(FX, FX, (W - 1) / 2, (H - 1) / 2), stage_frame(),
                            (W, H), TABLE_Z)
     photos = np.stack([render(True, d) for d in dirs]).sum(-1)
@@ -183,6 +182,14 @@ def test_carved_hull_casts_the_shadow_between_captured_directions(scene):
     matte = silhouette().astype(np.float32)
     known = hl.table_mask(plane, matte, None)[None] & (table > 0)
     ratio = np.where(known, photos / np.maximum(table, 1e-12), 1.0)
+    return plane, matte, ratio, known
+
+
+def test_carved_hull_casts_the_shadow_between_captured_directions(scene):
+    """The hull's shadow under the sun (≥ 4° from every photo's light) against the box's."""
+    dirs = scene["dirs"]
+    assert np.min(cv.angle_between_deg(dirs, SUN)) > 3.0
+    plane, matte, ratio, known = _carving_inputs(dirs)
     hull = hl.carve_hull(plane, matte, dirs, hl.lit_masks(ratio, known, erode_px=0))
     g = plane.points.reshape(-1, 3)
     hit, _ = hl.first_hits(hull, g, SUN)
@@ -202,14 +209,7 @@ def test_carved_hull_casts_the_shadow_between_captured_directions(scene):
 def _sun_shadow_iou(dirs_carve, tolerance_deg, votes=1):
     """IoU of the hull's shadow under the sun with the box's, the photos taken under the true
     `scene` lights but carved with `dirs_carve`."""
-    dirs = fibonacci_hemisphere(100, 0.08)
-    plane = hl.table_plane(cv.intrinsic_matrix(FX, FX, (W - 1) / 2, (H - 1) / 2), stage_frame(),
-                           (W, H), TABLE_Z)
-    photos = np.stack([render(True, d) for d in dirs]).sum(-1)
-    table = np.stack([render(False, d) for d in dirs]).sum(-1)
-    matte = silhouette().astype(np.float32)
-    known = hl.table_mask(plane, matte, None)[None] & (table > 0)
-    ratio = np.where(known, photos / np.maximum(table, 1e-12), 1.0)
+    plane, matte, ratio, known = _carving_inputs(fibonacci_hemisphere(100, 0.08))
     hull = hl.carve_hull(plane, matte, dirs_carve, hl.lit_masks(ratio, known),
                          tolerance_deg=tolerance_deg, votes=votes)
     hit, _ = hl.first_hits(hull, plane.points.reshape(-1, 3), SUN)
