@@ -264,12 +264,16 @@ def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_sc
             f"a less clean disc than the spheres (score {s:.2f} < 0.6 × the best {best:.2f})")
         out.append((c, s, reason))
     # The spheres share one radius, so their image radii differ only by their distances: the
-    # largest set of clean candidates whose radii span at most `SIZE_RANGE` is taken as the
-    # spheres' (ties: the larger summed score).  Eq. (1) and the plane test judge the rest.
+    # largest set of clean candidates whose radii span at most `SIZE_RANGE` and hold the
+    # cleanest disc is taken as the spheres' (ties: the larger summed score).  Eq. (1) and the
+    # plane test judge the rest.  The cleanest disc must be in it: with one sphere, two round
+    # things of the object (its 10 px gold ball, a 5 px blob: scores 0.90 and 0.68) outnumber
+    # the sphere of 35 px (0.95).
     clean = [(c[2], s) for c, s, r in out if r is None]
+    top = distinct[0][1][2]
     best_window = max(((sum(1 for q, _ in clean if a <= q <= SIZE_RANGE * a),
                         sum(t for q, t in clean if a <= q <= SIZE_RANGE * a), a)
-                       for a, _ in clean))
+                       for a, _ in clean if a <= top <= SIZE_RANGE * a))
     lo = best_window[2]
     for i, (c, s, r) in enumerate(out):
         if r is None and not lo <= c[2] <= SIZE_RANGE * lo:
