@@ -21,6 +21,22 @@ def _tangent_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
     return e1, np.cross(d, e1)
 
 
+def _floor_kernel(P: FloatArray, N: FloatArray, X: FloatArray, up: FloatArray) -> FloatArray:
+    """(M, Q) max(0, N·(X − P)) max(0, (P − X)·up) / |X − P|⁴: the form-factor kernel (times
+    π) between surface points P (M, 3) with unit normals N and floor points X (Q, 3).
+
+    With v = X − P: ‖v‖² = ‖X‖² − 2 P·X + ‖P‖², N·v = N·X − N·P, −v·up = P·up − X·up — two
+    (M, 3) × (3, Q) products instead of (M, Q) arrays per component (the light fits call this
+    a score of times a photo)."""
+    r2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
+    k = N @ X.T
+    k -= (N * P).sum(axis=1)[:, None]
+    np.maximum(k, 0.0, out=k)
+    k *= np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
+    k /= r2 * r2
+    return k
+
+
 def bounce_factor(
     sp: SpherePixels,
     up: NDArray,
@@ -70,17 +86,7 @@ def bounce_factor(
     dA = np.pi * a * b / X.shape[0]
     P = np.einsum("msk,s->mk", sp.points, sp.weights)                # (M, 3)
     N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
-    # With v = X − P: ‖v‖² = ‖X‖² − 2 P·X + ‖P‖², N·v = N·X − N·P, −v·up = P·up − X·up — two
-    # (M, 3) × (3, Q) products instead of (M, Q) arrays per component (the light fits call
-    # this a score of times a photo).
-    r2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
-    cos_p = N @ X.T
-    cos_p -= (N * P).sum(axis=1)[:, None]
-    np.maximum(cos_p, 0.0, out=cos_p)
-    cos_x = np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
-    cos_p *= cos_x
-    cos_p /= r2 * r2
-    shadow = cos_p.sum(axis=1) * (dA / np.pi)
+    shadow = _floor_kernel(P, N, X, up).sum(axis=1) * (dA / np.pi)
     return np.maximum(uniform - shadow, 0.0)
 
 
@@ -120,16 +126,7 @@ def _second_bounce_at(points: FloatArray, normals: FloatArray, up: FloatArray, C
     cos_y = np.maximum(np.einsum("qyk,yk->qy", V, n_y), 0.0)
     cos_x = np.maximum(-(V @ up), 0.0)
     E_floor = (lit[None] * cos_y * cos_x / (r2 * r2)).sum(axis=1) * dA_y  # (Q,)
-    # Gathered at each point (the expansion of `bounce_factor`).
-    P, N = points, normals
-    d2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
-    cos_p = N @ X.T
-    cos_p -= (N * P).sum(axis=1)[:, None]
-    np.maximum(cos_p, 0.0, out=cos_p)
-    cos_f = np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
-    cos_p *= cos_f
-    cos_p /= d2 * d2
-    return cos_p @ (E_floor * dA_x) / np.pi**2
+    return _floor_kernel(points, normals, X, up) @ (E_floor * dA_x) / np.pi**2
 
 
 # The second order's table: G over (height N·up, azimuth from the light's side, the light's
