@@ -134,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--spp", type=int, default=16)
     ap.add_argument("--light", default="directional", choices=("directional", "point", "area"))
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--sphere-pixels", type=int, default=1000,
+                    help="ffls lights --sphere-pixels (the large spheres' pixel cap)")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
@@ -143,13 +145,15 @@ def main(argv: list[str] | None = None) -> int:
     print(f"captures ready in {time.perf_counter() - t:.0f} s", file=sys.stderr)
     env = dict(os.environ)
     base1 = decode_baseline(big)
-    run = ffls("-q", "--jobs", str(args.jobs), "lights", str(big), "--no-cache", env=env)
+    cap = ["--sphere-pixels", str(args.sphere_pixels)]
+    run = ffls("-q", "--jobs", str(args.jobs), "lights", str(big), "--no-cache", *cap, env=env)
     base2 = decode_baseline(big)
     base = 0.5 * (base1 + base2)
-    run_small = ffls("-q", "--jobs", str(args.jobs), "lights", str(small), "--no-cache",
+    run_small = ffls("-q", "--jobs", str(args.jobs), "lights", str(small), "--no-cache", *cap,
                      env=env)
     a_big, a_small = accuracy(big), accuracy(small)
-    print(f"\nffls lights --jobs {args.jobs}, {args.photos} photos ({args.light} light), "
+    print(f"\nffls lights --jobs {args.jobs} --sphere-pixels {args.sphere_pixels}, "
+          f"{args.photos} photos ({args.light} light), "
           f"machine: {os.cpu_count()} cores (shared)")
     print("| photos | size | decode baseline (s) | ffls lights (s) | ratio | accepted | "
           "max ° | median ° | tilt ° | spheres |")

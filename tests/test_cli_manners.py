@@ -126,6 +126,12 @@ def test_synth_without_out_is_a_usage_error(capsys):
     assert "OUT is missing" in capsys.readouterr().err
 
 
+def test_lights_sphere_pixels_below_a_hundred_is_a_usage_error(tmp_path, capsys):
+    assert main(["lights", str(tmp_path), "--sphere-pixels", "10"]) == 2
+    err = capsys.readouterr().err
+    assert "--sphere-pixels must be at least 100" in err and "Traceback" not in err
+
+
 @pytest.mark.slow
 def test_a_folder_named_with_accents_emoji_and_quotes_goes_through_init_lights_relight(tmp_path):
     scene = Scene()

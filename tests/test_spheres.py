@@ -14,6 +14,7 @@ from ffls.lights.spheres import (
     intersect_sphere,
     silhouette_outline,
     sphere_pixels,
+    sphere_read_pixels,
 )
 from sphere_scene import Scene, render, spread_lights
 
@@ -156,3 +157,19 @@ def test_the_matte_leaves_out_what_stands_in_front_of_a_sphere():
     # … and its pixels are not among the sphere's shading pixels.
     sp = res.pixels()[k]
     assert not set(zip(sp.rows.tolist(), sp.cols.tolist(), strict=True)) & set(holes)
+
+
+def test_a_large_sphere_is_thinned_to_the_pixel_cap_and_read_where_it_is_fitted():
+    # A sphere of ~150 px radius: one ray a pixel, thinned to the cap (`--sphere-pixels`).
+    K = np.array([[4000.0, 0, 400], [0, 4000.0, 300], [0, 0, 1]])
+    C, R, shape = np.array([0.0, 0.0, 1.0]), 0.0375, (600, 800)
+    counts = {}
+    for cap in (1000, 4000):
+        sp = sphere_pixels(C, R, K, None, shape, max_pixels_one_ray=cap)
+        assert sp.rays.shape[1] == 1                    # one ray a pixel
+        assert len(sp) <= cap          # the lattice stride is whole: up to the cap
+        read = set(zip(*sphere_read_pixels(C, R, K, None, shape, max_pixels_one_ray=cap),
+                       strict=True))
+        assert set(zip(sp.rows.tolist(), sp.cols.tolist(), strict=True)) <= read
+        counts[cap] = len(sp)
+    assert counts[4000] > 2.5 * counts[1000]

@@ -46,6 +46,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--footprint", default="box4", metavar="NAME",
                    help="pixel footprint model: box4 (4×4 sub-rays), center (one ray, as the "
                         "paper) or gauss<σ>x<n> (default: box4)")
+    p.add_argument("--sphere-pixels", type=int, metavar="N", default=1000,
+                   help="at most N pixels of each large sphere (64 px radius and more, one ray "
+                        "a pixel) in the fits: more costs time and lowers the noise, e.g. "
+                        "6000 on a 12-MP shoot of a noisy or soft camera (default: 1000)")
     p.add_argument("--distant", action="store_true",
                    help="treat every light as distant (no position fit)")
     p.add_argument("--emitter", choices=("lambertian", "isotropic"), default="lambertian",
@@ -77,11 +81,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.albedo is not None and not args.albedo > 0:
         raise UsageError("--albedo must be positive")
+    if args.sphere_pixels < 100:
+        raise UsageError("--sphere-pixels must be at least 100")
     capture = load_capture(args.capture)
     overrides = {
         "footprint": args.footprint, "near": not args.distant, "bounce": not args.no_bounce,
         "ambient": not args.no_ambient, "calibrate": not args.no_calibrate,
-        "emitter": args.emitter,
+        "emitter": args.emitter, "one_ray_pixels": args.sphere_pixels,
     }
     if args.min_spheres is not None:
         overrides["min_spheres"] = args.min_spheres

@@ -219,7 +219,7 @@ def calibrate_spheres(
     steps = params.calibration_rounds * (len(photos) + K)
     step = 0
     for _ in range(params.calibration_rounds):
-        pixels = current.pixels(fp, params.min_cos_view)
+        pixels = current.pixels(fp, params.min_cos_view, params.one_ray_pixels)
         up = current.stage.axes_camera[2]
         entries = []
         for rad, sat in photos:
@@ -335,7 +335,7 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
     list of K float or None.
     """
     fp = footprint_from_name(params.footprint)
-    pixels = spheres.pixels(fp, params.min_cos_view)
+    pixels = spheres.pixels(fp, params.min_cos_view, params.one_ray_pixels)
     up = spheres.stage.axes_camera[2]
     R = np.full((len(photos), len(spheres.spheres)), np.nan)
     kinds = sphere_kinds(spheres, params)

@@ -84,7 +84,8 @@ def estimate_photo_light(
     path = Path(image_path)
     name = name if name is not None else capture.relative_name(path)
     if pixels is None:
-        pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
+        pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
+                                params.one_ray_pixels)
     try:
         # Only the spheres' pixels are linearised (issue 10: a 12-MP photo's float conversion
         # costs several times its decoding, and the fit reads a few thousand pixels of it).
@@ -286,7 +287,8 @@ def prepare_spheres(
     if params.calibration_rounds <= 1:
         # With a margin: the calibration moves centres, and a pixel it then needs but that
         # was not read would be taken for a black one.
-        rows, cols = spheres.read_pixels(grow_px=2.0)
+        rows, cols = spheres.read_pixels(grow_px=2.0,
+                                         max_pixels_one_ray=params.one_ray_pixels)
         if want_floor:
             f_rows, f_cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
             rows, cols = np.concatenate([rows, f_rows]), np.concatenate([cols, f_cols])
@@ -367,7 +369,7 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     from ffls.lights.spheres import frame_centers
 
     fp = footprint_from_name(params.footprint)
-    pixels = spheres.pixels(fp, params.min_cos_view)
+    pixels = spheres.pixels(fp, params.min_cos_view, params.one_ray_pixels)
     rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
     if not len(rows):
         return spheres
@@ -496,7 +498,7 @@ def _worker_init(capture, spheres_dict: dict, params: LightsParams, reference) -
     spheres = SpheresResult.from_dict(spheres_dict)
     _WORKER.update(capture=capture, spheres=spheres, params=params, reference=reference,
                    pixels=spheres.pixels(footprint_from_name(params.footprint),
-                                         params.min_cos_view))
+                                         params.min_cos_view, params.one_ray_pixels))
 
 
 def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
@@ -615,7 +617,8 @@ def estimate_capture_lights(
     tasks = [(i, str(sphere_photos[i]), names[i]) for i in todo]
     if jobs <= 1 or len(tasks) <= 1:
         with threadpool_limits(1):
-            pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view)
+            pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
+                                    params.one_ray_pixels)
             for i, photo, name in tasks:
                 entry = estimate_photo_light(photo, capture, spheres, params, pixels, name=name,
                                              reference_exposure=reference)

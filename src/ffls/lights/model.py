@@ -147,6 +147,12 @@ class LightsParams:
     kind : str — ``"matte"`` or ``"glossy"``: the kind of every sphere (``[spheres] kind``).
     kinds : tuple of (u, v, kind) or None — per circle hint (``[spheres] kinds`` with
         ``circles``); each sphere takes the kind of the hint nearest its circle.
+    one_ray_pixels : int — at most this many pixels of a sphere large enough to be modelled
+        one ray a pixel (`ffls.lights.spheres.sphere_pixels`, from 64 px radius): the fits' cost
+        grows with it and their noise falls as its square root.  1000 keeps a 12-MP shoot
+        within three times its decoding; on the issue's upscaled 12-MP recipe 6000 gives
+        median 0.133° against 0.169–0.177° (`docs/benchmarks.md`, 12 MP, stop 6) at about
+        five times the fits' cost.
     glossy_center_px : float — the standard error (pixels) of a glossy sphere's highlight
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
     """
@@ -183,6 +189,7 @@ class LightsParams:
     min_lit_cos: float | None = None
     highlight_cone_deg: float = 0.0
     glossy_center_px: float = 0.25
+    one_ray_pixels: int = 1000
     calibration_max_rms: float = 0.02
     kind: str = "matte"
     kinds: tuple[tuple[float, float, str], ...] | None = None

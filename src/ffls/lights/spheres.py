@@ -701,18 +701,21 @@ class SpheresResult:
         """A digest of the geometry (for per-photo cache keys)."""
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
-    def pixels(self, footprint: Footprint | None = None, min_cos_view: float = 0.2
-               ) -> list[SpherePixels]:
+    def pixels(self, footprint: Footprint | None = None, min_cos_view: float = 0.2,
+               max_pixels_one_ray: int = 1000) -> list[SpherePixels]:
         """The shading pixels of every sphere (see `sphere_pixels`)."""
         return [sphere_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
-                              footprint, min_cos_view, excluded=s.excluded)
+                              footprint, min_cos_view, excluded=s.excluded,
+                              max_pixels_one_ray=max_pixels_one_ray)
                 for s in self.spheres]
 
-    def read_pixels(self, grow_px: float = 2.0) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    def read_pixels(self, grow_px: float = 2.0, max_pixels_one_ray: int = 1000
+                    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """(rows, cols) covering every sphere's pixels after its centre moves by up to
         `grow_px` pixels (see `sphere_read_pixels`), concatenated."""
         sets = [sphere_read_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
-                                   excluded=s.excluded, grow_px=grow_px)
+                                   excluded=s.excluded, grow_px=grow_px,
+                                   max_pixels_one_ray=max_pixels_one_ray)
                 for s in self.spheres]
         if not sets:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)

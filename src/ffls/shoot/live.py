@@ -151,7 +151,8 @@ class LiveCoverage:
             return False
         self._params = params
         self._pixels = self.spheres.pixels(footprint_from_name(self._params.footprint),
-                                           self._params.min_cos_view)
+                                           self._params.min_cos_view,
+                                           self._params.one_ray_pixels)
         self._detected_at = n
         self._next_detection = min(2 * n, 48) if n < 48 else 10**9
         self.entries.clear()  # every photo again, with the new spheres
