@@ -23,6 +23,7 @@ from ffls.lights.model import (
     LightsParams,
     _rejected,
     estimate_light,
+    fit_pixels,
     fit_sphere_light,
 )
 from ffls.lights.robust import residual_thresholds
@@ -30,7 +31,6 @@ from ffls.lights.spheres import (
     Sphere,
     SpherePixels,
     SpheresResult,
-    footprint_from_name,
     frame_centers,
 )
 from ffls.progress import ProgressCallback
@@ -210,7 +210,6 @@ def calibrate_spheres(
     if not spheres.up_known:
         # Without the floor's normal there is no floor bounce to calibrate.
         params = replace(params, bounce=False)
-    fp = footprint_from_name(params.footprint)
     K = len(spheres.spheres)
     shifts = [0.0] * K
     rms: list[float | None] = [None] * K
@@ -219,7 +218,7 @@ def calibrate_spheres(
     steps = params.calibration_rounds * (len(photos) + K)
     step = 0
     for _ in range(params.calibration_rounds):
-        pixels = current.pixels(fp, params.min_cos_view, params.one_ray_pixels)
+        pixels = fit_pixels(current, params)
         up = current.stage.axes_camera[2]
         entries = []
         for rad, sat in photos:
@@ -334,8 +333,7 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
     -------
     list of K float or None.
     """
-    fp = footprint_from_name(params.footprint)
-    pixels = spheres.pixels(fp, params.min_cos_view, params.one_ray_pixels)
+    pixels = fit_pixels(spheres, params)
     up = spheres.stage.axes_camera[2]
     R = np.full((len(photos), len(spheres.spheres)), np.nan)
     kinds = sphere_kinds(spheres, params)

@@ -615,9 +615,8 @@ def screen_spheres(
     -------
     SpheresResult — the spheres that pass, candidates updated with the evidence.
     """
-    from ffls.lights.model import LightsParams, estimate_light
+    from ffls.lights.model import LightsParams, estimate_light, fit_pixels
     from ffls.lights.robust import residual_thresholds
-    from ffls.lights.spheres import footprint_from_name
 
     params = params or LightsParams()
     k = len(spheres.spheres)
@@ -626,8 +625,7 @@ def screen_spheres(
     # Indices, not a list of the photos: a photo may be made on access (`ScatteredPhotos`).
     keep = sorted(set(np.linspace(0, len(photos) - 1, min(len(photos), SCREEN_PHOTOS))
                       .round().astype(int).tolist()))
-    pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
-                            params.one_ray_pixels)
+    pixels = fit_pixels(spheres, params)
     # Before calibration the silhouettes' centres are a pixel off here and there, so a fixed
     # poor-fit share set on calibrated renders calls sound spheres poor; the fits are first run
     # with no RMS limit (the disagreement test still drops gross misfits) and judged below by

@@ -42,12 +42,12 @@ from ffls.lights.model import (
     LightsParams,
     _rejected,
     estimate_light,
+    fit_pixels,
     size_mismatch,
 )
 from ffls.lights.spheres import (
     SpherePixels,
     SpheresResult,
-    footprint_from_name,
 )
 from ffls.progress import ProgressCallback
 
@@ -84,8 +84,7 @@ def estimate_photo_light(
     path = Path(image_path)
     name = name if name is not None else capture.relative_name(path)
     if pixels is None:
-        pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
-                                params.one_ray_pixels)
+        pixels = fit_pixels(spheres, params)
     try:
         # Only the spheres' pixels are linearised (issue 10: a 12-MP photo's float conversion
         # costs several times its decoding, and the fit reads a few thousand pixels of it).
@@ -368,8 +367,7 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     from ffls.lights.floor import consensus_normal, floor_lights, floor_points, pixel_normals
     from ffls.lights.spheres import frame_centers
 
-    fp = footprint_from_name(params.footprint)
-    pixels = spheres.pixels(fp, params.min_cos_view, params.one_ray_pixels)
+    pixels = fit_pixels(spheres, params)
     rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
     if not len(rows):
         return spheres
@@ -497,8 +495,7 @@ def _worker_init(capture, spheres_dict: dict, params: LightsParams, reference) -
     _WORKER["limits"] = threadpool_limits(1)
     spheres = SpheresResult.from_dict(spheres_dict)
     _WORKER.update(capture=capture, spheres=spheres, params=params, reference=reference,
-                   pixels=spheres.pixels(footprint_from_name(params.footprint),
-                                         params.min_cos_view, params.one_ray_pixels))
+                   pixels=fit_pixels(spheres, params))
 
 
 def _worker_run(task: tuple[int, str, str]) -> tuple[int, dict]:
@@ -617,8 +614,7 @@ def estimate_capture_lights(
     tasks = [(i, str(sphere_photos[i]), names[i]) for i in todo]
     if jobs <= 1 or len(tasks) <= 1:
         with threadpool_limits(1):
-            pixels = spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
-                                    params.one_ray_pixels)
+            pixels = fit_pixels(spheres, params)
             for i, photo, name in tasks:
                 entry = estimate_photo_light(photo, capture, spheres, params, pixels, name=name,
                                              reference_exposure=reference)

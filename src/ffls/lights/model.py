@@ -65,7 +65,7 @@ from ffls.lights.lightsfile import (
     LightEntry,
 )
 from ffls.lights.robust import direction_se, rms_limits, robust_fit
-from ffls.lights.spheres import SpherePixels, SpheresResult
+from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 
 FloatArray = NDArray[np.float64]
 
@@ -198,6 +198,14 @@ class LightsParams:
         """Digest of the parameters (with the code version) for cache keys."""
         blob = json.dumps({"v": LIGHTS_VERSION, **asdict(self)}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def fit_pixels(spheres: SpheresResult, params: LightsParams) -> list[SpherePixels]:
+    """Each sphere's pixels as the light fits read them: `params`' footprint, rim cut
+    (``min_cos_view``) and cap on a large sphere (``one_ray_pixels``) — one place, so that the
+    screening, calibration and photos' fits read a sphere alike."""
+    return spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
+                          params.one_ray_pixels)
 
 
 # --------------------------------------------------------------------------------------------

@@ -133,7 +133,7 @@ class LiveCoverage:
 
     def _detect(self) -> bool:
         from ffls.lights.driver import params_for_capture, prepare_spheres
-        from ffls.lights.spheres import footprint_from_name
+        from ffls.lights.model import fit_pixels
 
         cap = self.capture
         n = len(cap.images)
@@ -150,9 +150,7 @@ class LiveCoverage:
             self._next_detection = n + max(2, n // 2)
             return False
         self._params = params
-        self._pixels = self.spheres.pixels(footprint_from_name(self._params.footprint),
-                                           self._params.min_cos_view,
-                                           self._params.one_ray_pixels)
+        self._pixels = fit_pixels(self.spheres, self._params)
         self._detected_at = n
         self._next_detection = min(2 * n, 48) if n < 48 else 10**9
         self.entries.clear()  # every photo again, with the new spheres
