@@ -182,14 +182,81 @@ def scatter_pixels(shape: tuple[int, int], rows: NDArray, cols: NDArray,
     return LinearImage(rad, sat, exposure_scale, dict(metadata or {}))
 
 
+class PixelImage:
+    """A full-size image known at a few pixels (zero elsewhere), read at pixel indices.
+
+    ``image[rows, cols]`` with integer arrays looks the pixels up (a binary search in the
+    sorted flat indices); anything else — slices, ``np.asarray``, ufuncs — sees the full-size
+    array, made on first use.  The light fits read a photo only at its spheres' pixels, and a
+    zeroed 12-MP float image costs 15 ms to make: the sphere calibration reads each of its
+    photos a score of times.
+
+    Parameters
+    ----------
+    shape : (H, W) or (H, W, C); rows, cols : (P,) int — the known pixels (unique).
+    values : (P,) or (P, C) — their values.
+    """
+
+    def __init__(self, shape: tuple[int, ...], rows: NDArray, cols: NDArray,
+                 values: NDArray) -> None:
+        self.shape = tuple(int(x) for x in shape)
+        flat = np.asarray(rows, dtype=np.int64) * self.shape[1] + np.asarray(cols, np.int64)
+        order = np.argsort(flat, kind="stable")
+        self._flat = flat[order]
+        self._values = np.asarray(values)[order]
+        self._rows = np.asarray(rows)
+        self._cols = np.asarray(cols)
+        self._raw = np.asarray(values)
+        self._dense: NDArray | None = None
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self._values.dtype
+
+    def dense(self) -> NDArray:
+        """The full-size array (zero at the pixels not known)."""
+        if self._dense is None:
+            out = np.zeros(self.shape, dtype=self._values.dtype)
+            out[self._rows, self._cols] = self._raw
+            self._dense = out
+        return self._dense
+
+    def __array__(self, dtype=None, copy=None) -> NDArray:
+        out = self.dense()
+        return out if dtype is None else out.astype(dtype)
+
+    def __getitem__(self, key):
+        if (isinstance(key, tuple) and len(key) == 2 and self._dense is None
+                and all(isinstance(k, np.ndarray) and k.dtype.kind in "iu" for k in key)):
+            r, c = (k.astype(np.int64) for k in np.broadcast_arrays(*key))
+            h, w = self.shape[:2]
+            r = np.where(r < 0, r + h, r)
+            c = np.where(c < 0, c + w, c)
+            if np.any((r < 0) | (r >= h) | (c < 0) | (c >= w)):
+                raise IndexError("pixel index out of the image")
+            flat = r * w + c
+            pos = np.minimum(np.searchsorted(self._flat, flat), max(len(self._flat) - 1, 0))
+            found = (self._flat[pos] == flat) if len(self._flat) else np.zeros(flat.shape, bool)
+            zero = np.zeros((), dtype=self._values.dtype)
+            vals = self._values[pos] if len(self._flat) else np.zeros(
+                flat.shape + self.shape[2:], self._values.dtype)
+            mask = found.reshape(found.shape + (1,) * (vals.ndim - found.ndim))
+            return np.where(mask, vals, zero)
+        return self.dense()[key]
+
+
 class ScatteredPhotos(Sequence):
-    """Photos read at a few pixels (`gather_radiance`), put back in full-size images one at a
-    time, on access: (radiance (H, W, 3), saturated (H, W)) pairs.
+    """Photos read at a few pixels (`gather_radiance`), as (radiance (H, W, 3), saturated
+    (H, W)) `PixelImage` pairs, made on access.
 
     A full-size image per photo held at once costs more than the photos: 24 zeroed 12-MP
     images are 3.5 GB that the first write of each page must back (transparent huge pages
-    make a scattered write touch all of them) — 0.8 s a photo on the 2-core machine, where
-    one image made, used and dropped at a time costs 0.03 s.
+    make a scattered write touch all of them) — 0.8 s a photo on the 2-core machine.  Read at
+    their pixels, the images are never made.
     """
 
     def __init__(self, gathered: Sequence[tuple]) -> None:
@@ -198,9 +265,10 @@ class ScatteredPhotos(Sequence):
     def __len__(self) -> int:
         return len(self._gathered)
 
-    def __getitem__(self, index: int) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
-        lin = scatter_pixels(*self._gathered[index])
-        return lin.radiance, lin.saturated
+    def __getitem__(self, index: int) -> tuple[PixelImage, PixelImage]:
+        (h, w), rows, cols, radiance, saturated = self._gathered[index][:5]
+        return (PixelImage((h, w, 3), rows, cols, radiance),
+                PixelImage((h, w), rows, cols, saturated))
 
 
 def _to_rgb(bgr: NDArray) -> NDArray:

@@ -21,19 +21,36 @@ def _tangent_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
     return e1, np.cross(d, e1)
 
 
-def _floor_kernel(P: FloatArray, N: FloatArray, X: FloatArray, up: FloatArray) -> FloatArray:
+def _floor_kernel(P: FloatArray, N: FloatArray, X: FloatArray, up: FloatArray) -> NDArray:
     """(M, Q) max(0, N·(X − P)) max(0, (P − X)·up) / |X − P|⁴: the form-factor kernel (times
     π) between surface points P (M, 3) with unit normals N and floor points X (Q, 3).
 
     With v = X − P: ‖v‖² = ‖X‖² − 2 P·X + ‖P‖², N·v = N·X − N·P, −v·up = P·up − X·up — two
     (M, 3) × (3, Q) products instead of (M, Q) arrays per component (the light fits call this
-    a score of times a photo)."""
-    r2 = (P * P).sum(axis=1)[:, None] - 2.0 * (P @ X.T) + (X * X).sum(axis=1)[None, :]
-    k = N @ X.T
-    k -= (N * P).sum(axis=1)[:, None]
+    a score of times a photo).  In single precision, about the points' own centre (so that
+    ‖X − P‖², a few centimetres squared, is not the difference of two metres squared): the
+    (M, Q) passes are the light fits' largest cost at 12 MP, and the kernel's sums are used to
+    a few parts in 10⁴ (the floor bounce is a few per cent of a sphere's light).
+    """
+    o = P.mean(axis=0)
+    p = (P - o).astype(np.float32)
+    x = (X - o).astype(np.float32)
+    n = np.asarray(N, dtype=np.float32)
+    u = np.asarray(up, dtype=np.float32)
+    r2 = p @ (-2.0 * x.T)
+    r2 += (p * p).sum(axis=1)[:, None]
+    r2 += (x * x).sum(axis=1)[None, :]
+    k = n @ x.T
+    k -= (n * p).sum(axis=1)[:, None]
     np.maximum(k, 0.0, out=k)
-    k *= np.maximum((P @ up)[:, None] - (X @ up)[None, :], 0.0)
-    k /= r2 * r2
+    h = (p @ u)[:, None] - (x @ u)[None, :]
+    np.maximum(h, 0.0, out=h)
+    k *= h
+    # A floor point on the surface point itself (the contact point, in the second order's
+    # table): 0/0 there, where the kernel's integral has no weight.
+    np.maximum(r2, 1e-18, out=r2)
+    r2 *= r2
+    k /= r2
     return k
 
 
@@ -86,7 +103,7 @@ def bounce_factor(
     dA = np.pi * a * b / X.shape[0]
     P = np.einsum("msk,s->mk", sp.points, sp.weights)                # (M, 3)
     N = normalize(np.einsum("msk,s->mk", sp.normals, sp.weights))
-    shadow = _floor_kernel(P, N, X, up).sum(axis=1) * (dA / np.pi)
+    shadow = _floor_kernel(P, N, X, up).sum(axis=1, dtype=np.float64) * (dA / np.pi)
     return np.maximum(uniform - shadow, 0.0)
 
 
@@ -215,13 +232,15 @@ def second_bounce_factor(
 class BounceShapes:
     """`bounce_factor` of each sphere, computed once for lights within `tol_deg` of one another.
 
-    The shadow part moves with the light, but over a fraction of a degree (the single-sphere
-    fit, the joint fit and its second pass of one photo) it moves the bounce by a few 10⁻⁴ of
-    itself, far below the bounce's own model error; the integral is the light fits' largest
-    cost at 12 MP.  One instance per photo (a handful of spheres, a few lights each).
+    The shadow part moves with the light, but over a degree (the single-sphere fits, the joint
+    fit and its second pass of one photo) it moves the bounce by about 10⁻³ of itself, far
+    below the bounce's own model error; the integral was the light fits' largest cost at
+    12 MP.  A tolerance of 1° against 0.25° moved the lights of 40 photos by at most 0.0011°
+    (median 0.0002°) at 12 MP and 0.0008° at 400 × 300, and saves a sixth of the photos' time
+    at 12 MP.  One instance per photo (a handful of spheres, a few lights each).
     """
 
-    def __init__(self, tol_deg: float = 0.25) -> None:
+    def __init__(self, tol_deg: float = 1.0) -> None:
         self.cos_tol = float(np.cos(np.radians(tol_deg)))
         self._known: list[tuple[SpherePixels, FloatArray, FloatArray]] = []
         self._second: list[tuple[SpherePixels, FloatArray, FloatArray]] = []

@@ -255,7 +255,7 @@ def calibrate_spheres(
                 else:
                     w = 0.0
                 lum = luminance(rad[sp.rows, sp.cols]).astype(np.float64)
-                ok = np.isfinite(lum) & ~np.asarray(sat)[sp.rows, sp.cols]
+                ok = np.isfinite(lum) & ~np.asarray(sat[sp.rows, sp.cols], dtype=bool)
                 rows.append((lum, ok, d, w, axis))
             step += 1
             if progress:
@@ -338,7 +338,7 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
     R = np.full((len(photos), len(spheres.spheres)), np.nan)
     kinds = sphere_kinds(spheres, params)
     for j, (rad, sat) in enumerate(photos):
-        if np.asarray(rad).shape[:2] != tuple(spheres.shape):
+        if rad.shape[:2] != tuple(spheres.shape):
             continue
         for k, (sph, sp) in enumerate(zip(spheres.spheres, pixels, strict=True)):
             if kinds[k] != "matte":
@@ -346,8 +346,8 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
             kappa = sph.bounce if spheres.up_known else 0.0
             # Only the sphere's pixels: a 12-MP image read at a few thousand is zero elsewhere.
             f = fit_sphere_light(luminance(rad[sp.rows, sp.cols]).astype(np.float64),
-                                 np.asarray(sat)[sp.rows, sp.cols], sp, up, params, k, kappa,
-                                 sph.center, sph.radius)
+                                 np.asarray(sat[sp.rows, sp.cols], dtype=bool), sp, up,
+                                 params, k, kappa, sph.center, sph.radius)
             if f.ok and np.isfinite(f.relative_rms):
                 R[j, k] = f.relative_rms
     return residual_thresholds(R, params)

@@ -383,9 +383,9 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
         level = e.irradiance
         if not e.ok or not (level is not None and np.isfinite(level) and level > 0):
             continue
-        lum = luminance(np.asarray(rad)[rows, cols]).astype(np.float64)
+        lum = luminance(rad[rows, cols]).astype(np.float64)
         values.append(lum)
-        usable.append(np.isfinite(lum) & ~np.asarray(sat)[rows, cols])
+        usable.append(np.isfinite(lum) & ~np.asarray(sat[rows, cols], dtype=bool))
         directions.append(np.asarray(e.direction_camera, dtype=np.float64))
         positions.append(None if e.position_camera is None
                          else np.asarray(e.position_camera, dtype=np.float64))

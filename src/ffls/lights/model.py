@@ -64,6 +64,7 @@ from ffls.lights.lightsfile import (
     STATUS_REJECTED,
     LightEntry,
 )
+from ffls.lights.lsq import levenberg_marquardt
 from ffls.lights.robust import direction_se, rms_limits, robust_fit
 from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 
@@ -327,17 +328,20 @@ def fit_sphere_light(
     w = sp.weights
     yg = y[good]
     use_a = params.ambient
+    n_sub = len(w)
+    rays_n = normals.reshape(-1, 3)  # (M·S, 3): one matrix product a call
 
     def residual(x: FloatArray) -> FloatArray:
         g = x[:3]
         a = x[3] if use_a else 0.0
-        direct = np.maximum(normals @ g, 0.0) @ w
+        lit_sub = np.maximum(rays_n @ g, 0.0)
+        direct = lit_sub if n_sub == 1 else lit_sub.reshape(-1, n_sub) @ w
         return direct + a + kappa * max(float(g @ up), 0.0) * Fg + second - yg
 
     def jacobian(x: FloatArray) -> FloatArray:
         g = x[:3]
-        on = (normals @ g > 0).astype(np.float64)
-        Jg = np.einsum("msk,ms,s->mk", normals, on, w)
+        on_n = rays_n * (rays_n @ g > 0)[:, None]
+        Jg = on_n if n_sub == 1 else np.einsum("msk,s->mk", on_n.reshape(-1, n_sub, 3), w)
         if kappa and float(g @ up) > 0:
             Jg = Jg + kappa * Fg[:, None] * up[None]
         if use_a:
@@ -496,6 +500,7 @@ def fit_joint(
     _pass: int = 0,
     weights: Sequence[NDArray | None] | None = None,
     bounce_shapes: BounceShapes | None = None,
+    a0: NDArray | None = None,
 ) -> JointFit:
     """One light for all spheres: the near-light model of the module docstring.
 
@@ -514,9 +519,8 @@ def fit_joint(
         own fit, `SphereFit.weights`); pixels at 0 are left out, the others' residuals are
         scaled by √w (a weighted least-squares step of the same IRLS).
     bounce_shapes : BounceShapes, optional — the photo's bounce integrals, shared.
+    a0 : (K,) start ambients (default 0).
     """
-    from scipy.optimize import least_squares
-
     shapes = bounce_shapes if bounce_shapes is not None else BounceShapes(tol_deg=0.0)
 
     K = len(pixels)
@@ -524,34 +528,43 @@ def fit_joint(
     O = np.asarray(origin, dtype=np.float64)
     d0 = normalize(d0)
     kappa = np.zeros(K) if bounces is None or not params.bounce else np.asarray(bounces, float)
+    def selection(d_at: FloatArray, w_at: float) -> list[tuple[NDArray, Any, Any]]:
+        """Per sphere, for a light (d_at, w_at): the pixels fitted, and the bounce's first
+        and second order shapes over all its pixels (None: no bounce)."""
+        out = []
+        for k, (y, sat, sp) in enumerate(zip(values, saturated, pixels, strict=True)):
+            good = np.isfinite(y) & ~np.asarray(sat, bool)
+            wk = None if weights is None else weights[k]
+            if wk is not None:
+                good &= np.asarray(wk) > 0
+            at_sphere = normalize(d_at + max(w_at, 0.0) * (O - centers[k]))
+            if params.unlit_margin is not None:
+                # Only the lit side (and a band past the terminator): the unlit side carries
+                # nothing but the interreflections, which the bounce term models only roughly.
+                good &= sp.mean_normals @ at_sphere > -params.unlit_margin
+            F_all = G_all = None
+            if kappa[k] > 0:
+                # The bounce's shape depends on where the sphere's own shadow falls, so on the
+                # light: taken at the start direction, and refitted once if the fit moved it.
+                radius = float(np.linalg.norm(sp.points[0, 0] - centers[k]))
+                F_all = shapes.get(sp, up, centers[k], radius,
+                                   at_sphere if params.bounce_shadow else None)
+                G_all = shapes.second(sp, up, at_sphere) if params.second_bounce else None
+            out.append((good, F_all, G_all))
+        return out
+
+    chosen = selection(d0, w0)
     N_list, OP_list, y_list, F_list, G_list, k_list, sw_list = [], [], [], [], [], [], []
-    for k, (y, sat, sp) in enumerate(zip(values, saturated, pixels, strict=True)):
-        good = np.isfinite(y) & ~np.asarray(sat, bool)
+    for k, ((good, F_all, G_all), y, sp) in enumerate(zip(chosen, values, pixels, strict=True)):
         wk = None if weights is None else weights[k]
-        if wk is not None:
-            good &= np.asarray(wk) > 0
-        if params.unlit_margin is not None:
-            # Only the lit side (and a band past the terminator): the unlit side carries
-            # nothing but the interreflections, which the bounce term models only roughly.
-            to_light = normalize(d0[None] + max(w0, 0.0) * (O - centers[k])[None])[0]
-            good &= sp.mean_normals @ to_light > -params.unlit_margin
+        n_good = int(good.sum())
         N_list.append(sp.normals[good])
         OP_list.append(O[None, None] - sp.points[good])
         y_list.append(np.asarray(y, np.float64)[good])
-        if kappa[k] > 0:
-            # The bounce's shape depends on where the sphere's own shadow falls, so on the
-            # light: taken at the start direction, and refitted once if the fit moved it.
-            radius = float(np.linalg.norm(sp.points[0, 0] - centers[k]))
-            at_sphere = normalize(d0 + max(w0, 0.0) * (O - centers[k]))
-            F_list.append(shapes.get(sp, up, centers[k], radius,
-                                     at_sphere if params.bounce_shadow else None)[good])
-            G_list.append(shapes.second(sp, up, at_sphere)[good]
-                          if params.second_bounce else np.zeros(int(good.sum())))
-        else:
-            F_list.append(np.zeros(int(good.sum())))
-            G_list.append(np.zeros(int(good.sum())))
-        k_list.append(np.full(int(good.sum()), k))
-        sw_list.append(np.ones(int(good.sum())) if wk is None
+        F_list.append(F_all[good] if F_all is not None else np.zeros(n_good))
+        G_list.append(G_all[good] if G_all is not None else np.zeros(n_good))
+        k_list.append(np.full(n_good, k))
+        sw_list.append(np.ones(n_good) if wk is None
                        else np.sqrt(np.asarray(wk, np.float64)[good]))
     N = np.concatenate(N_list)
     OP = np.concatenate(OP_list)
@@ -581,24 +594,34 @@ def fit_joint(
         n = float(np.linalg.norm(raw))
         return raw / n, n
 
+    # Sub-rays flattened and split by component: the model below is a few dozen operations on
+    # (M·S,) arrays, evaluated a score of times per photo (at 12 MP, 20 000 rays and more).
+    M_, S_ = N.shape[:2]
+    Nc = [np.ascontiguousarray(N[..., i].reshape(-1)) for i in range(3)]
+    OPc = [np.ascontiguousarray(OP[..., i].reshape(-1)) for i in range(3)]
+
+    def per_pixel(values: FloatArray) -> FloatArray:
+        """(M·S,) sub-ray values → (M,) footprint sums."""
+        return values if S_ == 1 else values.reshape(M_, S_) @ wts
+
     def model(x: FloatArray, want_jac: bool):
         t1, t2, w, s, a = split(x)
         d, dn = direction(t1, t2)
-        v = d[None, None] + w * OP                       # (M, S, 3)
-        vn2 = np.einsum("msk,msk->ms", v, v)
-        vn = np.sqrt(vn2)
-        nv = np.einsum("msk,msk->ms", N, v)
+        v = [d[i] + w * OPc[i] for i in range(3)]        # (M·S,) each
+        vn2 = v[0] * v[0] + v[1] * v[1] + v[2] * v[2]
+        nv = Nc[0] * v[0] + Nc[1] * v[1] + Nc[2] * v[2]
         on = nv > 0
-        nvp = np.where(on, nv, 0.0)
+        nvp = np.maximum(nv, 0.0)
         if facing:
             # A Lambertian emitter aimed at the scene centre: its intensity towards P falls
             # as the cosine d·v/|v| (v ∝ X − P, d the emitter's axis).
-            q = v @ d
+            q = v[0] * d[0] + v[1] * d[1] + v[2] * d[2]
             inv4 = 1.0 / (vn2 * vn2)
-            direct = (nvp * q * inv4) @ wts
+            b_ = nvp * inv4
+            direct = per_pixel(b_ * q)
         else:
-            inv3 = 1.0 / (vn2 * vn)
-            direct = (nvp * inv3) @ wts                  # (M,)
+            inv3 = 1.0 / (vn2 * np.sqrt(vn2))
+            direct = per_pixel(nvp * inv3)               # (M,)
         vc = d[None] + w * C_off                         # (K, 3)
         vcn = np.linalg.norm(vc, axis=-1)
         vcu = vc @ up
@@ -611,16 +634,16 @@ def fit_joint(
         if facing:
             # d(max(0, N·v)(d·v)/|v|⁴)/dv = on (N q + (N·v) d)/|v|⁴ − 4 (N·v) q v/|v|⁶,
             # plus the explicit (N·v) v/|v|⁴ for d itself.
-            onf = on.astype(np.float64)
-            dterm_dv = ((onf * q * inv4)[..., None] * N + (nvp * inv4)[..., None] * d
-                        - (4.0 * nvp * q * inv4 / vn2)[..., None] * v)
-            g_v = np.einsum("msk,s->mk", dterm_dv + (nvp * inv4)[..., None] * v, wts)
+            a_ = np.where(on, q * inv4, 0.0)
+            c_ = 4.0 * b_ * q / vn2
+            dv = [a_ * Nc[i] + b_ * d[i] - c_ * v[i] for i in range(3)]
+            g_v = np.stack([per_pixel(dv[i] + b_ * v[i]) for i in range(3)], axis=1)
         else:
             # d(max(0, N·v)/|v|³)/dv = on · (N/|v|³ − 3 (N·v) v/|v|⁵)
-            coef = np.where(on, 1.0, 0.0) * inv3
-            coef2 = np.where(on, 3.0 * nv * inv3 / vn2, 0.0)
-            dterm_dv = coef[..., None] * N - coef2[..., None] * v        # (M, S, 3)
-            g_v = np.einsum("msk,s->mk", dterm_dv, wts)                  # (M, 3)
+            coef = np.where(on, inv3, 0.0)
+            coef2 = 3.0 * nvp * inv3 / vn2
+            dv = [coef * Nc[i] - coef2 * v[i] for i in range(3)]
+            g_v = np.stack([per_pixel(dv[i]) for i in range(3)], axis=1)   # (M, 3)
         dbu = (kappa * (vcu > 0))[:, None] * (up[None] / vcn[:, None] ** 3
                                               - 3.0 * (vcu / vcn**5)[:, None] * vc)  # (K, 3)
         dbg = -3.0 * (k2 / vcn**5)[:, None] * vc                          # (K, 3)
@@ -630,9 +653,9 @@ def fit_joint(
         cols = [sk[:, None] * ((g_v + F[:, None] * dbu[kid] + G[:, None] * dbg[kid])
                                @ dd_dt)]
         if fit_distance:
-            g_w = np.einsum("msk,msk,s->m", dterm_dv, OP, wts)
-            g_wb = (F * np.einsum("mk,mk->m", dbu[kid], C_off[kid])
-                    + G * np.einsum("mk,mk->m", dbg[kid], C_off[kid]))
+            g_w = per_pixel(dv[0] * OPc[0] + dv[1] * OPc[1] + dv[2] * OPc[2])
+            g_wb = (F * (dbu @ C_off.T).diagonal()[kid]
+                    + G * (dbg @ C_off.T).diagonal()[kid])
             cols.append((sk * (g_w + g_wb))[:, None])
         S_cols = np.zeros((len(y), K))
         S_cols[rows, kid] = shape
@@ -645,21 +668,23 @@ def fit_joint(
 
     x0 = [0.0, 0.0] + ([max(w0, 0.0)] if fit_distance else []) + list(np.maximum(s0, 1e-12))
     if use_a:
-        x0 += [0.0] * K
+        x0 += [0.0] * K if a0 is None else [float(v) for v in a0]
     # The light must stay outside the spheres' region: w |O − P| < 1.
     w_max = 1.0 / max(1.2 * float(np.max(np.linalg.norm(OP, axis=-1))), 1e-9)
     if fit_distance:
         x0[2] = min(x0[2], 0.5 * w_max)
-    # Levenberg–Marquardt (MINPACK, QR) is several times faster here than the bounded
-    # trust-region method with its SVD per step; w is free and checked afterwards.
-    res = least_squares(lambda x: (model(x, False)[0] - y) * sw, np.array(x0, dtype=np.float64),
-                        jac=lambda x: model(x, True)[1] * sw[:, None], method="lm",
-                        x_scale="jac", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=100)
-    if not (np.all(np.isfinite(res.x)) and np.all(np.isfinite(res.fun))):
+    def residual_and_jacobian(x: FloatArray) -> tuple[FloatArray, FloatArray]:
+        pred, jac = model(x, True)
+        return (pred - y) * sw, jac * sw[:, None]
+
+    # Levenberg–Marquardt, unbounded (`ffls.lights.lsq`): w is free and checked afterwards.
+    x_fit, r, J = levenberg_marquardt(lambda x: (model(x, False)[0] - y) * sw,
+                                      residual_and_jacobian, np.array(x0, dtype=np.float64),
+                                      max_evaluations=200)
+    if not (np.all(np.isfinite(x_fit)) and np.all(np.isfinite(r))):
         raise FloatingPointError("the joint fit diverged (no finite solution)")
-    t1, t2, w, s, a = split(res.x)
+    t1, t2, w, s, a = split(x_fit)
     d, _ = direction(t1, t2)
-    r = res.fun
     rel = np.array([np.sqrt(np.mean(r[kid == k] ** 2)) / max(s[k], 1e-300) if np.any(kid == k)
                     else np.nan for k in range(K)])
     se = float("nan")
@@ -668,19 +693,27 @@ def fit_joint(
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, 0.0, s,
                          params, bounces, fit_distance=False, weights=weights,
                          bounce_shapes=shapes)
-    if _pass == 0 and np.any(kappa > 0) and angle_between_deg(d, d0) > 0.01:
+    if (_pass == 0 and np.any(kappa > 0) and angle_between_deg(d, d0) > 0.01
+            and not _same_selection(chosen, selection(d, w))):
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, w, s,
                          params, bounces, fit_distance, _pass=1, weights=weights,
-                         bounce_shapes=shapes)
+                         bounce_shapes=shapes, a0=a if use_a else None)
     if fit_distance:
-        J = res.jac
-        dof = max(len(y) - len(res.x), 1)
+        dof = max(len(y) - len(x_fit), 1)
         sigma2 = float(r @ r) / dof
         cov = np.linalg.pinv(J.T @ J) * sigma2
         se = float(np.sqrt(max(cov[2, 2], 0.0)))
     return JointFit(direction=d, inverse_distance=float(w), inverse_distance_se=se,
                     scales=np.asarray(s, float), ambients=np.asarray(a, float),
                     relative_rms=rel)
+
+
+def _same_selection(a: Sequence[tuple], b: Sequence[tuple]) -> bool:
+    """Whether two `fit_joint` selections fit the same pixels with the same bounce shapes
+    (the shapes are shared through `BounceShapes`, so the same shape is the same array): a
+    refit of the light would then solve the problem it has just solved."""
+    return all(np.array_equal(ga, gb) and fa is fb and ha is hb
+               for (ga, fa, ha), (gb, fb, hb) in zip(a, b, strict=True))
 
 
 # --------------------------------------------------------------------------------------------
@@ -726,10 +759,13 @@ def estimate_light(
         values = [np.asarray(v, dtype=np.float64) for v in at_pixels[0]]
         sats = [np.asarray(q, dtype=bool) for q in at_pixels[1]]
     else:
-        rad = np.asarray(radiance)
+        # Array-likes with a shape (`ffls.imaging.windows.PixelImage`: a photo known at its
+        # spheres' pixels) are read as they are, at the pixels the fits need.
+        rad = radiance if hasattr(radiance, "ndim") else np.asarray(radiance)
         if rad.ndim != 3 or rad.shape[:2] != tuple(spheres.shape):
             return size_mismatch(image, rad.shape[:2], spheres)
-        sat = np.asarray(saturated, dtype=bool)
+        sat = (saturated if getattr(saturated, "dtype", None) == np.bool_
+               else np.asarray(saturated, dtype=bool))
         # Only the spheres' pixels: a 12-megapixel photo read in windows is zero elsewhere.
         values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
         sats = [sat[sp.rows, sp.cols] for sp in pixels]

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from ffls.lights.lsq import levenberg_marquardt
 from ffls.lights.spheres import SpheresResult
 
 LightsParams = Any  # ffls.lights.model.LightsParams (which imports this module)
@@ -58,8 +59,6 @@ def robust_fit(residual, jacobian, x0: FloatArray, params: LightsParams, lit_cos
     plain least squares.  Returns (x, weights), or (None, …) when a round gives a non-finite
     solution (the fit diverged).
     """
-    from scipy.optimize import least_squares
-
     x = np.asarray(x0, dtype=np.float64)
     r = residual(x)
     w = np.ones(len(r))
@@ -69,15 +68,12 @@ def robust_fit(residual, jacobian, x0: FloatArray, params: LightsParams, lit_cos
         sw = np.sqrt(w[keep])
         if len(keep) < len(x) + 1:
             return None, w
-        try:
-            res = least_squares(lambda z, k=keep, q=sw: residual(z)[k] * q, x,
-                                jac=lambda z, k=keep, q=sw: jacobian(z)[k] * q[:, None],
-                                method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-        except (ValueError, np.linalg.LinAlgError):
+        x, _, _ = levenberg_marquardt(
+            lambda z, k=keep, q=sw: residual(z)[k] * q,
+            lambda z, k=keep, q=sw: (residual(z)[k] * q, jacobian(z)[k] * q[:, None]),
+            x, max_evaluations=200)
+        if not np.all(np.isfinite(x)):
             return None, w
-        if not np.all(np.isfinite(res.x)):
-            return None, w
-        x = res.x
         if it == rounds:
             break
         r = residual(x)
