@@ -334,3 +334,36 @@ def test_lights_figure_reports_the_coverage(estimated, tmp_path):
     assert info["largest_empty_cap_deg"] == pytest.approx(largest_empty_cap(dirs)[1])
     assert info["uncovered_fraction"] == pytest.approx(uncovered_fraction(dirs, 15.0))
     assert np.allclose(rejected_positions(data), [shown])
+
+
+def test_a_crescent_too_thin_for_a_large_spheres_lattice_is_read_again_denser(tmp_path):
+    """Spheres of 71 px radius (fitted one ray a pixel) on a lattice capped at 150 pixels,
+    and one photo lit from behind them, 15° above the table: the camera sees only a crescent
+    of each, which the sparse lattice samples too thinly to count and the photo is
+    rejected.  Read once more on a lattice six times as dense, it is accepted and its light
+    found within 0.5°; the photos that were fine are not read again."""
+    from dataclasses import replace
+
+    from ffls.conventions import angle_between_deg
+    from ffls.lights.driver import estimate_photo_light, params_for_capture, prepare_spheres
+    from ffls.lights.model import fit_pixels
+    from sphere_scene import Scene, directional, spread_lights, write_capture
+
+    sc = Scene(width=640, height=480, f=3400.0)
+    lights = spread_lights(10, seed=2, theta_max=60.0) + [directional(75.0, 180.0)]
+    truth = write_capture(tmp_path, sc, lights, ss=2)
+    cap = load_capture(tmp_path)
+    params = replace(params_for_capture(cap), one_ray_pixels=150)
+    spheres = prepare_spheres(cap, params, use_cache=False)
+    assert min(s.circle_px[2] for s in spheres.spheres) > 64
+    pixels = fit_pixels(spheres, params)
+    photos = sorted((tmp_path / "images").iterdir())
+    behind = photos[-1]
+    once = estimate_photo_light(behind, cap, spheres, params, pixels, re_read=False)
+    assert not once.ok and "lit pixels" in once.reason
+    again = estimate_photo_light(behind, cap, spheres, params, pixels)
+    assert again.ok and again.extra["re_read_pixels"] == 900
+    assert float(angle_between_deg(again.direction_camera,
+                                   truth["lights"][-1]["direction_camera"])) < 0.5
+    first = estimate_photo_light(photos[0], cap, spheres, params, pixels)
+    assert first.ok and "re_read_pixels" not in first.extra

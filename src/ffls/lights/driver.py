@@ -60,6 +60,7 @@ def estimate_photo_light(
     pixels: Sequence[SpherePixels] | None = None,
     name: str | None = None,
     reference_exposure=None,
+    re_read: bool = True,
 ) -> LightEntry:
     """Read one photo (through `ffls.imaging.linear.load_radiance`) and estimate its light.
 
@@ -76,6 +77,8 @@ def estimate_photo_light(
     reference_exposure : ffls.imaging.linear.Exposure, optional — the capture's reference
         exposure (`ffls.imaging.linear.reference_exposure` of its sphere photos), so that photos
         shot at other settings give irradiance in the same units.
+    re_read : bool — a photo rejected because a large sphere's crescent of light was too
+        thinly sampled is read once more on a denser lattice (``extra["re_read_pixels"]``).
     """
     from ffls.imaging.windows import gather_radiance, load_radiance_windows
     from ffls.lights.glossy import sphere_kinds
@@ -121,10 +124,38 @@ def estimate_photo_light(
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
+    if re_read and _crescent_rejected(entry, spheres, pixels, params):
+        # A light nearly behind the spheres lights a crescent at their rims that a large
+        # sphere's pixel lattice (`LightsParams.one_ray_pixels`) samples too thinly to count:
+        # read the photo again on a lattice `RE_READ_FACTOR` times as dense.  Rare (1 photo
+        # in 500 of issue 10's 12-MP capture, which is then accepted), so cheap.
+        dense = replace(params, one_ray_pixels=RE_READ_FACTOR * params.one_ray_pixels)
+        again = estimate_photo_light(path, capture, spheres, dense, fit_pixels(spheres, dense),
+                                     name, reference_exposure, re_read=False)
+        if again.ok:
+            again.extra["re_read_pixels"] = int(dense.one_ray_pixels)
+            return again
     fmt = photo_format(metadata)
     if fmt is not None:
         entry.extra["photo_format"] = fmt
     return entry
+
+
+# How much denser a rejected photo's crescent-lit large spheres are read again.
+RE_READ_FACTOR = 6
+
+
+def _crescent_rejected(entry: LightEntry, spheres: SpheresResult,
+                       pixels: Sequence[SpherePixels], params: LightsParams) -> bool:
+    """Whether a rejected photo lost a sphere for its lit-pixel count on a thinned lattice
+    (the cap of a sphere fitted one ray a pixel) — the case a denser read can mend."""
+    if entry.ok or not entry.per_sphere:
+        return False
+    # Fitted one ray a pixel (`ffls.lights.spheres.sphere_pixels`: 64 px radius on) and capped.
+    thinned = [s.circle_px[2] >= 64.0 and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
+               for sp, s in zip(pixels, spheres.spheres, strict=True)]
+    return any(thinned[int(row["sphere"])] and "lit pixels" in (row.get("reason") or "")
+               for row in entry.per_sphere)
 
 
 def _gather_one(task) -> tuple | None:

@@ -71,7 +71,7 @@ from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 FloatArray = NDArray[np.float64]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
-LIGHTS_VERSION = 3  # 2: per-photo entries record photo_format; 3: robust fit, glossy spheres
+LIGHTS_VERSION = 4  # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read
 
 
 @dataclass(frozen=True)
