@@ -34,6 +34,9 @@ class Scene:
     spread: float = 0.085  # sphere centres at (±spread, ±spread, 0) in the stage frame
     albedo: float = 0.8
     floor_albedo: float = 0.0
+    # False: direct lighting only, as a renderer without interreflections — the floor is lit
+    # and seen, but sends nothing to the spheres.
+    bounce: bool = True
     # Extra occluders (stage frame centre, radius, albedo): "objects" casting shadows, or decoys
     # (round parts of an object); the albedo is a number (grey) or an RGB triple (colour).
     occluders: list = field(default_factory=list)
@@ -222,7 +225,7 @@ def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambien
             n = scene.shininess
             spec += ks * (n + 2) / (2 * np.pi) * rv**n * falloff * cos * vis
     rad = rho / np.pi * irr[:, None] + spec[:, None]
-    if scene.floor_albedo > 0:
+    if scene.floor_albedo > 0 and scene.bounce:
         # Uniform floor radiance (no shadows) seen by the lower part of each sphere.
         centre_irr = 0.0
         for q, wgt in zip(pts, weights, strict=True):

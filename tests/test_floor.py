@@ -9,7 +9,7 @@ import numpy as np
 from ffls.capture.manifest import load_capture
 from ffls.conventions import angle_between_deg, normalize
 from ffls.lights.driver import estimate_capture_lights, params_for_capture, prepare_spheres
-from ffls.lights.floor import consensus_normal, pixel_normals, ring_pixels
+from ffls.lights.floor import consensus_normal, floor_albedo, pixel_normals, ring_pixels
 from sphere_scene import Scene, spread_lights, write_capture
 
 
@@ -45,6 +45,28 @@ def test_photometric_stereo_finds_the_plane_through_shadows_and_clutter():
     assert got is not None
     assert float(angle_between_deg(got.normal, floor)) < 0.3
     assert got.support > 0.6
+
+
+def test_floor_albedo_through_shadows_a_room_light_and_a_varying_lamp():
+    """800 floor pixels of albedo 0.3 under 12 lights of irradiance 0.5–2 (a hand-held lamp),
+    a room's light on top (a constant per pixel), a quarter of the pixels in a cast shadow in
+    some photo, 1 % noise: the albedo within 1 %.  Told the irradiance 10 % high, it reads
+    10 % low — the measure is of the floor against the lights, nothing fixed."""
+    rng = np.random.default_rng(3)
+    floor = normalize(np.array([0.0, -0.7, -0.7]))
+    L = _lights(12, 4, floor)
+    J, P = 12, 800
+    E = np.repeat(rng.uniform(0.5, 2.0, J)[:, None], P, axis=1)
+    cos = np.repeat((L @ floor)[:, None], P, axis=1)
+    room = rng.uniform(0.0, 0.02, P)
+    Y = 0.3 / np.pi * E * cos + room[None]
+    Y = Y * (1 + 0.01 * rng.normal(size=Y.shape))
+    shadowed = (rng.uniform(size=Y.shape) < 0.15) & (np.arange(P) < 200)[None]
+    Y[shadowed] = room[None].repeat(J, 0)[shadowed]
+    rho, n = floor_albedo(Y, np.ones_like(Y, bool), E, cos)
+    assert n > 700 and abs(rho - 0.3) < 0.003
+    rho_high, _ = floor_albedo(Y, np.ones_like(Y, bool), 1.1 * E, cos)
+    assert abs(rho_high - 0.3 / 1.1) < 0.003
 
 
 def test_no_floor_when_the_pixels_do_not_agree():
@@ -141,3 +163,63 @@ def test_two_spheres_under_near_lights_find_the_floor_where_it_is_lit(tmp_path):
     assert len(errs) == 12 and np.median(errs) < 0.3 and max(errs) < 1.0
     _, blind = run(replace(params, bounce=False))
     assert np.median(blind) > 2.0
+
+
+def _floor_capture(tmp_path, ambient: float = 0.0, bounce: bool = True):
+    sc = Scene(floor_albedo=0.3, bounce=bounce)
+    truth = write_capture(tmp_path, sc, spread_lights(12, seed=5, theta_max=70.0), ss=3,
+                          ambient=ambient)
+    return load_capture(tmp_path), truth
+
+
+def _errors(cap, spheres, params, truth) -> list[float]:
+    data = estimate_capture_lights(cap, spheres, params=params, jobs=1, use_cache=False)
+    return [float(angle_between_deg(e.direction_camera, t["direction_camera"]))
+            for e, t in zip(data.entries, truth["lights"], strict=True) if e.ok]
+
+
+def test_the_floor_bounce_is_the_albedo_measured_on_the_floor(tmp_path):
+    """Four spheres of known albedo on a floor of 0.3, lit by the lamp alone: the floor ring's
+    own pixels give its albedo within 0.01, it becomes the spheres' κ, and the lights are
+    within table 1's 0.25° (0.19° measured; κ fitted to the shading instead, 0.299, gave
+    0.12°: free, κ takes in some of the render's misfit).  The fits are told there is no
+    constant term, so that no steady light can be seen on the spheres."""
+    cap, truth = _floor_capture(tmp_path / "bounce")
+    params = replace(params_for_capture(cap), bounce_shadow=False, second_bounce=False,
+                     ambient=False)
+    assert params.floor_kappa  # set by the spheres' albedo in ffls.toml
+    spheres = prepare_spheres(cap, params, use_cache=False)
+    record = spheres.calibration["floor_albedo"]
+    assert record["steady_light"] is False and record["pixels"] > 1000
+    assert abs(record["kappa"] - 0.3) < 0.01
+    assert all(s.bounce == record["kappa"] for s in spheres.spheres)
+    errs = _errors(cap, spheres, params, truth)
+    assert len(errs) == 12 and max(errs) < 0.25
+
+
+def test_a_floor_that_sends_no_light_to_the_spheres_gets_no_bounce(tmp_path):
+    """The same floor of 0.3 seen in the photos, but rendered without interreflections: no
+    sphere's shading sees even half of what that floor would send, so the shading's κ stands
+    (at most 0.002) and the lights are within 0.1° (0.09°); held at the floor's 0.3 they were
+    3.7° off in the median, 4.7° at most."""
+    cap, truth = _floor_capture(tmp_path, bounce=False)
+    params = replace(params_for_capture(cap), bounce_shadow=False, second_bounce=False,
+                     ambient=False)
+    spheres = prepare_spheres(cap, params, use_cache=False)
+    assert abs(spheres.calibration["floor_albedo"]["kappa"] - 0.3) < 0.01
+    assert all(s.bounce < 0.02 for s in spheres.spheres)
+    errs = _errors(cap, spheres, params, truth)
+    assert len(errs) == 12 and max(errs) < 0.1
+
+
+def test_a_steady_room_light_leaves_the_floor_bounce_to_the_spheres_shading(tmp_path):
+    """The same stage under a room light that stays from photo to photo (2 % of the lamp's
+    radiance on every surface): the floor's pixels would need an offset each, so the floor is
+    not measured (``steady_light``) and the shading calibration fits κ unbounded — 0.3
+    within 0.02."""
+    cap, _ = _floor_capture(tmp_path, ambient=0.02)
+    params = replace(params_for_capture(cap), bounce_shadow=False, second_bounce=False)
+    spheres = prepare_spheres(cap, params, use_cache=False)
+    record = spheres.calibration["floor_albedo"]
+    assert record["steady_light"] is True and record["kappa"] is None
+    assert all(abs(s.bounce - 0.3) < 0.02 for s in spheres.spheres)

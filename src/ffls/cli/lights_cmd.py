@@ -93,6 +93,7 @@ def run(args: argparse.Namespace) -> int:
         overrides["min_spheres"] = args.min_spheres
     if args.albedo is not None:
         overrides["sphere_albedo"] = args.albedo
+        overrides["floor_kappa"] = True
     params = params_for_capture(capture, **overrides)
     use_cache = not args.no_cache
     sphere_capture = capture

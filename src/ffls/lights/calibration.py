@@ -49,6 +49,7 @@ def refine_center(
     bounce: float = 0.0,
     free_lights: bool = True,
     emitter_axes: NDArray | None = None,
+    fit_bounce: bool = True,
 ) -> tuple[FloatArray, float, float]:
     """Refine one sphere's centre (and its floor-bounce κ) from its shading in J photos.
 
@@ -75,6 +76,8 @@ def refine_center(
     emitter_axes : (J, 3) unit, optional — for ``params.emitter == "lambertian"``, the axis of
         each near light (from the scene centre towards it); its intensity falls as the cosine
         off that axis.
+    fit_bounce : bool — False holds κ at `bounce` (the floor's albedo measured on its own
+        pixels, `floor_kappa`) and refines the centre alone.
 
     Returns
     -------
@@ -98,6 +101,7 @@ def refine_center(
     facing = params.emitter == "lambertian" and emitter_axes is not None and np.any(wR > 0)
     A_e = normalize(emitter_axes) if facing else None
     use_k = params.bounce
+    fit_k = use_k and fit_bounce
     # The centre moves across the line of sight, and along it only with `calibrate_depth`:
     # depth changes the shading little, so interreflections the model misses can pull it.
     if params.calibrate_depth:
@@ -105,7 +109,7 @@ def refine_center(
     else:
         basis = np.stack(_tangent_basis(normalize(c0)), axis=1)  # (3, 2)
     n_c = basis.shape[1]
-    n_glob = n_c + int(use_k)
+    n_glob = n_c + int(fit_k)
 
     # The sphere's own shadow on the floor, per photo, at the start geometry (it moves little).
     uniform0 = bounce_factor(sp, up)
@@ -123,7 +127,7 @@ def refine_center(
         geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)
         N = geo.normals                                       # (M, S, 3)
         F = bounce_factor(geo, up)[None] - shadow             # (J, M)
-        kappa = x[n_c] if use_k else 0.0
+        kappa = (x[n_c] if fit_k else bounce) if use_k else 0.0
         if free_lights:
             t = x[n_glob:].reshape(J, 2)
             D = normalize(D0 + t[:, :1] * E1 + t[:, 1:] * E2)  # (J, 3)
@@ -159,7 +163,7 @@ def refine_center(
     lo = np.full_like(x0, -np.inf)
     hi = np.full_like(x0, np.inf)
     lo[:n_c], hi[:n_c] = -0.5, 0.5  # the centre moves by less than half a radius
-    if use_k:
+    if fit_k:
         # Strictly inside the bounds: trf measures the gradient of a variable at its bound as 0.
         x0[n_c] = min(max(bounce, 0.01), 0.9 * params.max_bounce)
         lo[n_c], hi[n_c] = 0.0, params.max_bounce
@@ -169,8 +173,8 @@ def refine_center(
                         xtol=1e-8, ftol=1e-9, gtol=1e-9, max_nfev=40)
     r = res.fun.reshape(J, M)
     per_photo = np.sqrt(np.sum(r**2, axis=1) / np.maximum(Wm.sum(axis=1), 1))
-    return (c0 + radius * (basis @ res.x[:n_c]), float(res.x[n_c]) if use_k else 0.0,
-            float(np.median(per_photo)))
+    kappa = (float(res.x[n_c]) if fit_k else float(bounce)) if use_k else 0.0
+    return c0 + radius * (basis @ res.x[:n_c]), kappa, float(np.median(per_photo))
 
 
 def calibrate_spheres(
@@ -217,6 +221,9 @@ def calibrate_spheres(
     failed: list[str | None] = [None] * K
     steps = params.calibration_rounds * (len(photos) + K)
     step = 0
+    # κ from the floor's own pixels (`floor_kappa`) when the spheres' albedo is known.
+    kappa_floor: float | None = None
+    floor_record: dict | None = None
     for _ in range(params.calibration_rounds):
         pixels = fit_pixels(current, params)
         up = current.stage.axes_camera[2]
@@ -230,14 +237,18 @@ def calibrate_spheres(
             step += 1
             if progress:
                 progress(step, steps)
-        new_spheres = []
+        if params.bounce and params.floor_kappa and kappa_floor is None:
+            kappa_floor, floor_record = floor_kappa(current, photos, entries, params, pixels)
         kinds = sphere_kinds(current, params)
+        shading = []  # per sphere: (pixels, Y, U, D, W, axes) of its refinement, or None
         for k, (sph, sp_all) in enumerate(zip(current.spheres, pixels, strict=True)):
+            step += 1
+            if progress:
+                progress(step, steps)
             if kinds[k] != "matte":
                 # A glossy sphere's shading is not the Lambertian model's: its silhouette
                 # centre stands.
-                new_spheres.append(sph)
-                step += 1
+                shading.append(None)
                 continue
             stride = int(np.ceil(len(sp_all) / max(params.calibration_pixels, 1)))
             sp = sp_all.subset(np.arange(0, len(sp_all), stride))
@@ -257,19 +268,38 @@ def calibrate_spheres(
                 lum = luminance(rad[sp.rows, sp.cols]).astype(np.float64)
                 ok = np.isfinite(lum) & ~np.asarray(sat[sp.rows, sp.cols], dtype=bool)
                 rows.append((lum, ok, d, w, axis))
-            step += 1
-            if progress:
-                progress(step, steps)
             if len(rows) < 3:
+                shading.append(None)
+                continue
+            shading.append((sp, np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                            np.array([r[2] for r in rows]), np.array([r[3] for r in rows]),
+                            np.array([r[4] for r in rows])))
+        refined = [None if inputs is None else
+                   refine_center(inputs[0], sph.center, sph.radius, *inputs[1:5], up, params,
+                                 sph.bounce, emitter_axes=inputs[5])
+                   for sph, inputs in zip(current.spheres, shading, strict=True)]
+        seen = [r[1] for r in refined if r is not None and np.isfinite(r[1])]
+        if (kappa_floor is not None and np.isfinite(kappa_floor) and seen
+                and max(seen) >= HOLD_SHARE * kappa_floor):
+            # The spheres' shading sees the floor's bounce (one of them at least half of what
+            # a floor of that albedo sends): κ is the floor's own measure, and the centres are
+            # refined with it held.  Far below it on every sphere, the bounce does not reach
+            # them (a cloth under them, a renderer without interreflections) and the shading's
+            # κ stands.
+            for k, (sph, inputs) in enumerate(zip(current.spheres, shading, strict=True)):
+                if inputs is None:
+                    continue
+                held = refine_center(inputs[0], sph.center, sph.radius, *inputs[1:5], up,
+                                     params, kappa_floor, emitter_axes=inputs[5],
+                                     fit_bounce=False)
+                if np.all(np.isfinite(held[0])) and np.isfinite(held[2]):
+                    refined[k] = held
+        new_spheres = []
+        for k, (sph, result) in enumerate(zip(current.spheres, refined, strict=True)):
+            if result is None:
                 new_spheres.append(sph)
                 continue
-            Y = np.array([r[0] for r in rows])
-            U = np.array([r[1] for r in rows])
-            Dd = np.array([r[2] for r in rows])
-            Ww = np.array([r[3] for r in rows])
-            axes = np.array([r[4] for r in rows])
-            c_new, kappa, rel = refine_center(sp, sph.center, sph.radius, Y, U, Dd, Ww, up,
-                                              params, sph.bounce, emitter_axes=axes)
+            c_new, kappa, rel = result
             if not (np.all(np.isfinite(c_new)) and np.isfinite(kappa)):
                 # The refinement diverged: keep the silhouette's centre (never a NaN on file).
                 new_spheres.append(sph)
@@ -293,7 +323,7 @@ def calibrate_spheres(
             px = rays_to_pixels(np.stack([c_new, sil]), current.K, current.distortion)
             shifts[k] = float(np.linalg.norm(px[0] - px[1]))
             rms[k] = rel if np.isfinite(rel) else None
-            used[k] = len(rows)
+            used[k] = len(shading[k][1])
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
         # The plane's normal from `frame_centers`; the scene centre from the calibrated ones (a
@@ -316,9 +346,151 @@ def calibrate_spheres(
         # distance (`ffls.lights.driver.capture_light_model`).
         "near_lights": [sum(1 for e in fitted if e.position_camera is not None), len(fitted)],
     }
+    if floor_record is not None:
+        current.calibration["floor_albedo"] = floor_record
     if any(failed):
         current.calibration["failed"] = failed
     return current
+
+
+# The floor's measured albedo replaces the shading's κ when one sphere's shading sees at least
+# this share of it (`calibrate_spheres`).
+HOLD_SHARE = 0.5
+
+
+def floor_kappa(spheres: SpheresResult, photos: Sequence[tuple[NDArray, NDArray]],
+                entries: Sequence, params: LightsParams,
+                pixels: Sequence[SpherePixels] | None = None, max_photos: int = 8
+                ) -> tuple[float | None, dict | None]:
+    """The floor's albedo measured on its own pixels (`ffls.lights.floor.floor_albedo`): the
+    floor bounce's κ.
+
+    Fitted to a sphere's shading alone, κ trades with the light's tilt towards the floor and
+    takes in whatever light the model lacks on the sphere's lower half (floor albedo 0.3: κ
+    0.333–0.349, every light 0.35–0.56° too high; held at the floor's 0.304, 0.480° at most).
+    `calibrate_spheres` holds it there when the shading of one sphere at least sees
+    `HOLD_SHARE` of it: a shading κ far below on every sphere means the bounce does not reach
+    them (a cloth under them, a renderer without interreflections: held at 0.3 there, 3.7°
+    off).  The floor
+    ring around
+    each sphere (`ring_pixels`, the pixels read with the spheres') measures it directly once
+    the floor's plane is known and the lights' irradiance is absolute, i.e. the spheres'
+    albedo is given (`LightsParams.floor_kappa`, set by `params_for_capture`): 0.297 there.
+
+    The irradiance depends on κ in turn (the spheres' fits with κ = 0 put the bounce's light
+    into the ambient and direct terms: the irradiance 3 % low, κ 0.355 for 0.30), so the
+    floor is measured twice on up to `max_photos` of the photos — with their lights at the
+    spheres' κ, then again at the κ found — and κ is the fixed point of the line through the
+    two (0.299 there; a third pass moves it by 0.001).
+
+    Under a light that stays from photo to photo (a room's, seen as the spheres' ambient term
+    once the bounce is modelled) the floor's pixels would each need an offset, and a free
+    offset takes in part of every photo's error as well; κ is then not measured here (None,
+    ``steady_light`` true in the record) and the shading calibration fits it as before.
+
+    Parameters
+    ----------
+    spheres : SpheresResult — with the floor's plane (``up_known``).
+    photos : (radiance, saturated) pairs; entries : their light estimates (`estimate_light`)
+        with `spheres`; pixels : the spheres' pixels those used.
+
+    Returns
+    -------
+    (κ, record) — κ None when it cannot be measured (too few floor pixels, an unknown floor);
+    record for ``calibration["floor_albedo"]``.
+    """
+    from ffls.conventions import pixels_to_rays
+    from ffls.lights.floor import (
+        MIN_PIXELS,
+        floor_albedo,
+        floor_lights,
+        floor_points,
+        ring_pixels,
+    )
+
+    if not spheres.up_known or not spheres.spheres:
+        return None, None
+    rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
+    lit = [j for j, e in enumerate(entries)
+           if e.ok and e.irradiance is not None and np.isfinite(e.irradiance)
+           and e.irradiance > 0]
+    if len(rows) < MIN_PIXELS or len(lit) < 4:
+        return None, None
+    pick = [lit[i] for i in np.unique(np.linspace(0, len(lit) - 1, max_photos).astype(int))]
+    up = spheres.stage.axes_camera[2]
+    rays = pixels_to_rays(np.stack([cols, rows], axis=1).astype(np.float64), spheres.K,
+                          spheres.distortion)
+    circles = np.array([s.circle_px for s in spheres.spheres])
+    owner = np.argmin((cols[:, None] - circles[None, :, 0]) ** 2
+                      + (rows[:, None] - circles[None, :, 1]) ** 2, axis=1)
+    feet = np.array([s.center - s.radius * up for s in spheres.spheres])[owner]
+    points = floor_points(rays, feet, up)
+    values = np.array([luminance(photos[j][0][rows, cols]) for j in pick], dtype=np.float64)
+    usable = np.isfinite(values) & ~np.array([np.asarray(photos[j][1][rows, cols], dtype=bool)
+                                              for j in pick])
+    centers = np.array([s.center for s in spheres.spheres])
+    radii = np.array([s.radius for s in spheres.spheres])
+
+    def steady_light(lights: Sequence) -> bool:
+        """A light that stays from photo to photo (a room's) shows on the spheres as their
+        ambient term (once the bounce is in the fits: without it, the bounce's light goes
+        there), and on the floor as an offset per pixel (`floor_albedo`)."""
+        share = [abs(ps["ambient"]) / ps["scale"] for e in lights for ps in e.per_sphere
+                 if ps.get("used") and ps.get("ambient") is not None and ps.get("scale")]
+        return params.ambient and bool(share) and float(np.median(share)) > 0.01
+
+    def measure(lights: Sequence) -> tuple[float, int]:
+        L, E = floor_lights(points, [np.asarray(e.direction_camera) for e in lights],
+                            [None if e.position_camera is None
+                             else np.asarray(e.position_camera) for e in lights],
+                            np.array([e.irradiance for e in lights]),
+                            spheres.stage.origin_camera, params.emitter == "lambertian")
+        # The spheres' own shadows on the floor are known: a floor point whose ray towards
+        # the light passes within 1.1 radii of a centre (a penumbra's margin) is left out.
+        to_c = centers[None, None] - points[None, :, None]                # (1, P, K, 3)
+        along = np.einsum("jpkd,jpd->jpk", to_c, L)                        # (J, P, K)
+        miss2 = np.sum(to_c**2, axis=-1) - along**2
+        shadow = np.any((along > 0) & (miss2 < (1.1 * radii) ** 2), axis=-1)
+        return floor_albedo(values, usable & ~shadow, E, np.einsum("jpk,k->jp", L, up),
+                            offset=False)
+
+    if pixels is None:
+        pixels = fit_pixels(spheres, params)
+    # The fixed point κ = g(κ), g the floor's albedo measured with the lights fitted at κ:
+    # secant steps from the spheres' κ (two passes of the picked photos' fits at most).
+    k_prev = float(np.mean([s.bounce for s in spheres.spheres]))
+    g_prev, n = measure([entries[j] for j in pick])
+    rho, k_next = g_prev, g_prev
+    for _ in range(2):
+        if not (np.isfinite(k_next) and n >= MIN_PIXELS) or abs(k_next - k_prev) < 2e-3:
+            break
+        k_next = float(np.clip(k_next, 0.0, params.max_bounce))
+        again = replace(spheres, spheres=[replace(s, bounce=k_next) for s in spheres.spheres])
+        redo = [estimate_light(photos[j][0], photos[j][1], again, pixels, params)
+                for j in pick]
+        if not all(e.ok and e.irradiance is not None and np.isfinite(e.irradiance)
+                   for e in redo):
+            break
+        if steady_light(redo):
+            # A light that stays from photo to photo (a room's), seen now that the bounce is
+            # modelled: the floor's pixels would need an offset each, which takes in part of
+            # every photo's error too (an analytic floor of 0.30 read 0.292 so, and the
+            # room-light row of the generalisation grid went from 0.105° to 0.361° median).
+            # The spheres' shading keeps κ there.
+            return None, {"kappa": None, "pixels": int(n), "photos": len(pick),
+                          "steady_light": True}
+        g_next, n = measure(redo)
+        rho = g_next
+        # The line through (k_prev, g_prev) and (k_next, g_next) meets g = κ at:
+        slope = (g_next - g_prev) / (k_next - k_prev)
+        if not (np.isfinite(slope) and slope < 0.9):
+            break
+        k_prev, g_prev = k_next, g_next
+        k_next = rho = (g_next - slope * k_next) / (1.0 - slope)
+    record = {"kappa": None, "pixels": int(n), "photos": len(pick), "steady_light": False}
+    if n < MIN_PIXELS or not np.isfinite(rho) or not 0.0 <= rho <= params.max_bounce:
+        return None, record
+    return float(rho), {**record, "kappa": float(rho)}
 
 
 def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, NDArray]],

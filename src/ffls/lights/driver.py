@@ -288,7 +288,8 @@ def prepare_spheres(
         # was not read would be taken for a black one.
         rows, cols = spheres.read_pixels(grow_px=2.0,
                                          max_pixels_one_ray=params.one_ray_pixels)
-        if want_floor:
+        if want_floor or (params.floor_kappa and params.bounce):
+            # The floor's ring: its normal (`with_floor_normal`) or its albedo (`floor_kappa`).
             f_rows, f_cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
             rows, cols = np.concatenate([rows, f_rows]), np.concatenate([cols, f_cols])
         # Decoding is the cost: `jobs` processes, each sending back only these pixels, kept
@@ -474,7 +475,9 @@ def _photos_digest(capture) -> str:
 def params_for_capture(capture, **overrides: Any) -> LightsParams:
     """Default `LightsParams` for a capture (its sphere albedo when the manifest gives one)."""
     albedo = getattr(capture.spheres, "albedo", None)
-    base: dict[str, Any] = {} if albedo is None else {"sphere_albedo": float(albedo)}
+    # With the spheres' albedo the irradiance is absolute, and the floor's pixels give κ.
+    base: dict[str, Any] = {} if albedo is None else {"sphere_albedo": float(albedo),
+                                                       "floor_kappa": True}
     kind = getattr(capture.spheres, "kind", "matte")
     kinds = getattr(capture.spheres, "kinds", None)
     if kind != "matte":

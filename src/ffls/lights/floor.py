@@ -227,3 +227,67 @@ def consensus_normal(normals: NDArray, weights: NDArray, toward: NDArray,
         return None
     spread = float(np.median(angle_between_deg(n[agree], est[None])))
     return FloorNormal(est, support, int(agree.sum()), spread)
+
+
+def floor_albedo(values: NDArray, usable: NDArray[np.bool_], irradiance: NDArray,
+                 cosines: NDArray, offset: bool = True, rounds: int = 3,
+                 lit_share: float = 0.1, shadow_k: float = 3.0) -> tuple[float, int]:
+    """The floor's albedo from its pixels, the floor's normal and the photos' lights known.
+
+    A Lambertian floor pixel p in photo j has radiance I_pj = (ρ_p / π) E_pj (n · l_pj) + c_p
+    (c_p: whatever light does not change with the photo's lamp — a room's, a black level),
+    with the irradiance E and the direction l measured on the spheres in absolute units
+    (`ffls.lights.model`: absolute when the spheres' own albedo is given).  ρ_p and c_p come by
+    least squares over the photos that light the pixel, the photos far below the fit (a cast
+    shadow: the sphere's at its foot, the object's, another sphere's) are dropped and the fit
+    repeated, as in `pixel_normals`.  The floor's albedo is the median over pixels: the
+    floor bounce's κ (`ffls.lights.bounce`), measured where the sphere's shading could only
+    trade it against the light's tilt (floor albedo 0.3: the shading gave κ 0.333–0.349, these
+    pixels 0.297).
+
+    Parameters
+    ----------
+    values : (J, P) float — linear luminance of P floor pixels in J photos.
+    usable : (J, P) bool — finite, unsaturated.
+    irradiance : (J, P) float — each photo's irradiance at each pixel, normal incidence
+        (`floor_lights`).
+    cosines : (J, P) float — n · l of the floor's normal and each photo's light there.
+    offset : bool — fit c_p (False: c = 0).  Free, it takes in part of any error that varies
+        with the photo (a light's irradiance or tilt a per cent off): on an analytic floor of
+        0.3 under the spheres' lights, 0.292 with it and 0.30 without; so it is fitted only
+        where a light that stays from photo to photo was seen (`floor_kappa`).
+
+    Returns
+    -------
+    albedo : float — median ρ over the pixels fitted (NaN when none); pixels : int — how many.
+    """
+    Y = np.where(usable, np.asarray(values, dtype=np.float64), 0.0)
+    X = np.asarray(irradiance, dtype=np.float64) * np.maximum(np.asarray(cosines), 0.0) / np.pi
+    peak = np.max(np.where(usable, Y, -np.inf), axis=0)
+    use = usable & (X > 0) & (Y > lit_share * np.maximum(peak, 0.0)[None]) & (peak > 0)[None]
+    rho = np.full(Y.shape[1], np.nan)
+    for _ in range(rounds):
+        W = use.astype(np.float64)
+        n = W.sum(axis=0)
+        sx, sy = (W * X).sum(axis=0), (W * Y).sum(axis=0)
+        sxx, sxy = (W * X * X).sum(axis=0), (W * X * Y).sum(axis=0)
+        det = n * sxx - sx * sx
+        ok = (n >= 4) & (det > 1e-12 * np.maximum(n * sxx, 1e-300))
+        if offset:
+            rho = np.where(ok, (n * sxy - sx * sy) / np.where(ok, det, 1.0), np.nan)
+            c = np.where(ok, (sy - rho * sx) / np.maximum(n, 1.0), 0.0)
+        else:
+            ok = (n >= 4) & (sxx > 0)
+            rho = np.where(ok, sxy / np.where(ok, sxx, 1.0), np.nan)
+            c = np.zeros_like(rho)
+        r = Y - (np.nan_to_num(rho)[None] * X + c[None])
+        # A robust scale (MAD): with a few photos a pixel's shadowed one inflates an RMS
+        # enough to survive a 3σ test (one in eight: 2.2σ).
+        sigma = 1.4826 * np.nanmedian(np.where(use, np.abs(r), np.nan), axis=0)
+        sigma = np.where(np.isfinite(sigma), sigma, 0.0) + 1e-3 * np.maximum(peak, 0.0)
+        # A shadow darkens; a bounce brightens a little: only the dark side is dropped.
+        use &= ~(r < -shadow_k * np.maximum(sigma, 1e-12)[None])
+    good = np.isfinite(rho) & (rho > 0)
+    if not good.any():
+        return float("nan"), 0
+    return float(np.median(rho[good])), int(good.sum())

@@ -143,6 +143,11 @@ class LightsParams:
         gave 1.7° median against 1.1°).
     highlight_cone_deg : float — leave out the normals within this angle of the half vector
         (0: none; the biweight already removes a highlight's peak).
+    floor_kappa : bool — measure the floor's albedo on the floor's own pixels
+        (`ffls.lights.calibration.floor_kappa`) and take it as the floor bounce's κ where
+        the spheres' shading sees the bounce (at least half of it), instead of κ fitted to
+        the shading, which trades with the light's tilt.  Needs the lights' irradiance in
+        absolute units, so `params_for_capture` sets it when the spheres' albedo is given.
     calibration_max_rms : float — a sphere whose shading refinement leaves a larger median
         relative RMS keeps its silhouette centre (its shading is not the model's).
     kind : str — ``"matte"`` or ``"glossy"``: the kind of every sphere (``[spheres] kind``).
@@ -192,6 +197,7 @@ class LightsParams:
     glossy_center_px: float = 0.25
     one_ray_pixels: int = 1000
     calibration_max_rms: float = 0.02
+    floor_kappa: bool = False
     kind: str = "matte"
     kinds: tuple[tuple[float, float, str], ...] | None = None
 
