@@ -144,7 +144,7 @@ def gather_radiance(
 ) -> tuple[tuple[int, int], NDArray, NDArray, NDArray[np.float32], NDArray[np.bool_], float, dict]:
     """The linear radiance of a photo at (`rows`, `cols`) only, compact (what a worker process
     sends back): ``(shape, rows, cols, radiance (N, 3), saturated (N,), exposure_scale,
-    metadata)``, out-of-image pixels dropped; `scatter_pixels` makes it a `LinearImage`.
+    metadata)``, out-of-image pixels dropped; `PixelImage` reads it as a full-size image.
 
     What the light fits read of a photo is each sphere's pixel set (`SpherePixels`, thinned to
     a few thousand on a large sphere); these are gathered from the decoded file, linearised,
@@ -166,20 +166,6 @@ def gather_radiance(
     if not np.all(np.isfinite(rad)):
         rad = np.where(np.isfinite(rad), rad, np.nan).astype(np.float32)
     return (h, w), r, c, rad, lin.saturated[0], lin.exposure_scale, dict(decoded.metadata)
-
-
-def scatter_pixels(shape: tuple[int, int], rows: NDArray, cols: NDArray,
-                   radiance: NDArray[np.float32], saturated: NDArray[np.bool_],
-                   exposure_scale: float = 1.0, metadata: dict | None = None) -> LinearImage:
-    """`gather_radiance`'s pixels put back in a zeroed full-size `LinearImage` (zeroed pages
-    cost nothing until written: a 12-MP image filled with anything else costs more than
-    decoding the photo)."""
-    h, w = shape
-    rad = np.zeros((h, w, 3), dtype=np.float32)
-    sat = np.zeros((h, w), dtype=bool)
-    rad[rows, cols] = radiance
-    sat[rows, cols] = saturated
-    return LinearImage(rad, sat, exposure_scale, dict(metadata or {}))
 
 
 class PixelImage:
