@@ -97,8 +97,12 @@ def temporaries(folder: Path) -> list[Path]:
 # The atomic writes themselves
 # --------------------------------------------------------------------------------------------
 
+# The writer takes SIGINT as an interactive Python does (KeyboardInterrupt), whatever it
+# inherits: a suite started in the background of a non-interactive shell ignores SIGINT, and
+# so would a writer it starts.
 WRITER = """
-import sys, numpy as np
+import signal, sys, numpy as np
+signal.signal(signal.SIGINT, signal.default_int_handler)
 from ffls.imaging import codec as io
 path = sys.argv[1]
 k = 0
