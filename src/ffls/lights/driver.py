@@ -46,6 +46,7 @@ from ffls.lights.model import (
     size_mismatch,
 )
 from ffls.lights.spheres import (
+    ONE_RAY_FROM_PX,
     SpherePixels,
     SpheresResult,
 )
@@ -124,7 +125,7 @@ def estimate_photo_light(
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
-    if re_read and _crescent_rejected(entry, spheres, pixels, params):
+    if re_read and _crescent_rejected(entry, spheres, pixels):
         # A light nearly behind the spheres lights a crescent at their rims that a large
         # sphere's pixel lattice (`LightsParams.one_ray_pixels`) samples too thinly to count:
         # read the photo again on a lattice `RE_READ_FACTOR` times as dense.  Rare (1 photo
@@ -146,13 +147,13 @@ RE_READ_FACTOR = 6
 
 
 def _crescent_rejected(entry: LightEntry, spheres: SpheresResult,
-                       pixels: Sequence[SpherePixels], params: LightsParams) -> bool:
+                       pixels: Sequence[SpherePixels]) -> bool:
     """Whether a rejected photo lost a sphere for its lit-pixel count on a thinned lattice
     (the cap of a sphere fitted one ray a pixel) — the case a denser read can mend."""
     if entry.ok or not entry.per_sphere:
         return False
-    # Fitted one ray a pixel (`ffls.lights.spheres.sphere_pixels`: 64 px radius on) and capped.
-    thinned = [s.circle_px[2] >= 64.0 and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
+    # Fitted one ray a pixel, and capped (`ffls.lights.spheres.sphere_pixels`).
+    thinned = [s.circle_px[2] >= ONE_RAY_FROM_PX and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
                for sp, s in zip(pixels, spheres.spheres, strict=True)]
     return any(thinned[int(row["sphere"])] and "lit pixels" in (row.get("reason") or "")
                for row in entry.per_sphere)

@@ -46,6 +46,9 @@ FloatArray = NDArray[np.float64]
 # 8: glossy spheres found without hints, sub-pixel peaks of small highlights;
 # 9: refine_circle iterates to convergence
 SPHERES_VERSION = 9
+# From this outline radius (pixels) on, a sphere is fitted one ray a pixel, on a lattice
+# capped at `LightsParams.one_ray_pixels` (`sphere_pixels`).
+ONE_RAY_FROM_PX = 64.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -528,7 +531,7 @@ def _disc_lattice(u0: float, v0: float, r0: float, shape: tuple[int, int], max_p
 def sphere_read_pixels(
     center: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
     shape: tuple[int, int], max_pixels: int = 6000,
-    excluded: Sequence[tuple[int, int]] = (), one_ray_from_px: float = 64.0,
+    excluded: Sequence[tuple[int, int]] = (), one_ray_from_px: float = ONE_RAY_FROM_PX,
     max_pixels_one_ray: int = 1000, grow_px: float = 2.0,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """(rows, cols) a fit must read so that `sphere_pixels` of this sphere moved by up to
@@ -550,7 +553,7 @@ def sphere_pixels(
     min_cos_view: float = 0.2,
     max_pixels: int = 6000,
     excluded: Sequence[tuple[int, int]] = (),
-    one_ray_from_px: float = 64.0,
+    one_ray_from_px: float = ONE_RAY_FROM_PX,
     max_pixels_one_ray: int = 1000,
 ) -> SpherePixels:
     """Intersect every sub-ray of the pixels inside a sphere's outline with the sphere.
