@@ -190,9 +190,6 @@ class PixelImage:
         order = np.argsort(flat, kind="stable")
         self._flat = flat[order]
         self._values = np.asarray(values)[order]
-        self._rows = np.asarray(rows)
-        self._cols = np.asarray(cols)
-        self._raw = np.asarray(values)
         self._dense: NDArray | None = None
 
     @property
@@ -207,7 +204,7 @@ class PixelImage:
         """The full-size array (zero at the pixels not known)."""
         if self._dense is None:
             out = np.zeros(self.shape, dtype=self._values.dtype)
-            out[self._rows, self._cols] = self._raw
+            out.reshape((-1,) + self.shape[2:])[self._flat] = self._values
             self._dense = out
         return self._dense
 

@@ -371,11 +371,10 @@ def floor_kappa(spheres: SpheresResult, photos: Sequence[tuple[NDArray, NDArray]
     `calibrate_spheres` holds it there when the shading of one sphere at least sees
     `HOLD_SHARE` of it: a shading κ far below on every sphere means the bounce does not reach
     them (a cloth under them, a renderer without interreflections: held at 0.3 there, 3.7°
-    off).  The floor
-    ring around
-    each sphere (`ring_pixels`, the pixels read with the spheres') measures it directly once
-    the floor's plane is known and the lights' irradiance is absolute, i.e. the spheres'
-    albedo is given (`LightsParams.floor_kappa`, set by `params_for_capture`): 0.297 there.
+    off).  The floor ring around each sphere (`ring_pixels`, the pixels read with the
+    spheres') measures it directly once the floor's plane is known and the lights'
+    irradiance is absolute, i.e. the spheres' albedo is given (`LightsParams.floor_kappa`,
+    set by `params_for_capture`): 0.297 there.
 
     The irradiance depends on κ in turn (the spheres' fits with κ = 0 put the bounce's light
     into the ambient and direct terms: the irradiance 3 % low, κ 0.355 for 0.30), so the

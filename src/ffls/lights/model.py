@@ -660,8 +660,8 @@ def fit_joint(
                                @ dd_dt)]
         if fit_distance:
             g_w = per_pixel(dv[0] * OPc[0] + dv[1] * OPc[1] + dv[2] * OPc[2])
-            g_wb = (F * (dbu @ C_off.T).diagonal()[kid]
-                    + G * (dbg @ C_off.T).diagonal()[kid])
+            g_wb = (F * np.sum(dbu * C_off, axis=1)[kid]
+                    + G * np.sum(dbg * C_off, axis=1)[kid])
             cols.append((sk * (g_w + g_wb))[:, None])
         S_cols = np.zeros((len(y), K))
         S_cols[rows, kid] = shape
