@@ -59,7 +59,8 @@ def truth_camera(data: Path) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def run(data: Path, kind: str, step: int = 1, jobs: int = 2) -> dict:
+def run(data: Path, kind: str, step: int = 1, jobs: int = 2, cell_samples: int | None = None
+        ) -> dict:
     """Estimate the lights of the ball one way; errors (degrees) against the file."""
     from ffls.capture.manifest import load_capture
     from ffls.lights.driver import estimate_capture_lights, params_for_capture, prepare_spheres
@@ -72,6 +73,8 @@ def run(data: Path, kind: str, step: int = 1, jobs: int = 2) -> dict:
         if kind == "paper":
             over = dict(paper=True, footprint="center", calibrate=False, bounce=False,
                         ambient=False)
+        if cell_samples is not None:
+            over["cell_samples"] = cell_samples
         params = params_for_capture(cap, **over)
         t0 = time.perf_counter()
         spheres = prepare_spheres(cap, params, use_cache=False)
@@ -101,6 +104,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--step", type=int, default=1, help="use every STEP-th photo")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--kinds", nargs="*", default=["matte", "glossy", "paper"])
+    ap.add_argument("--cell-samples", type=int, default=None,
+                    help="LightsParams.cell_samples (default: ffls lights' own)")
     args = ap.parse_args(argv)
     if not (args.data / "light_directions.txt").is_file():
         print(f"{args.data}: DiLiGenT ball not found (see ../shared/data/README.md)",
@@ -110,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
           "time |")
     print("|---|---|---|---|---|---|---|")
     for kind in args.kinds:
-        r = run(args.data, kind, args.step, args.jobs)
+        r = run(args.data, kind, args.step, args.jobs, args.cell_samples)
         print(f"| {kind} | {r['accepted']} / {r['photos']} | {r['median']:.2f}° | "
               f"{r['max']:.2f}° | {TARGETS[kind]} | {r['circle']} | {r['seconds']:.0f} s |",
               flush=True)

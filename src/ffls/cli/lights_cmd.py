@@ -50,6 +50,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="at most N pixels of each large sphere (64 px radius and more, one ray "
                         "a pixel) in the fits: more costs time and lowers the noise, e.g. "
                         "6000 on a 12-MP shoot of a noisy or soft camera (default: 1000)")
+    p.add_argument("--cell-samples", type=int, metavar="N", default=5,
+                   help="each of those pixels is read as the mean of N × N image samples over "
+                        "its lattice cell, so that the fits see most of the photo; 1 reads the "
+                        "pixel alone (default: 5)")
     p.add_argument("--distant", action="store_true",
                    help="treat every light as distant (no position fit)")
     p.add_argument("--emitter", choices=("lambertian", "isotropic"), default="lambertian",
@@ -83,11 +87,14 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--albedo must be positive")
     if args.sphere_pixels < 100:
         raise UsageError("--sphere-pixels must be at least 100")
+    if args.cell_samples < 1:
+        raise UsageError("--cell-samples must be at least 1")
     capture = load_capture(args.capture)
     overrides = {
         "footprint": args.footprint, "near": not args.distant, "bounce": not args.no_bounce,
         "ambient": not args.no_ambient, "calibrate": not args.no_calibrate,
         "emitter": args.emitter, "one_ray_pixels": args.sphere_pixels,
+        "cell_samples": args.cell_samples,
     }
     if args.min_spheres is not None:
         overrides["min_spheres"] = args.min_spheres

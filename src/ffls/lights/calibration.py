@@ -265,8 +265,8 @@ def calibrate_spheres(
                     d, w = to_light / dist, 1.0 / dist
                 else:
                     w = 0.0
-                lum = luminance(rad[sp.rows, sp.cols]).astype(np.float64)
-                ok = np.isfinite(lum) & ~np.asarray(sat[sp.rows, sp.cols], dtype=bool)
+                lum = luminance(sp.read(rad)).astype(np.float64)
+                ok = np.isfinite(lum) & ~np.asarray(sp.read(sat, any_of=True), dtype=bool)
                 rows.append((lum, ok, d, w, axis))
             if len(rows) < 3:
                 shading.append(None)
@@ -516,8 +516,8 @@ def sphere_thresholds(spheres: SpheresResult, photos: Sequence[tuple[NDArray, ND
                 continue
             kappa = sph.bounce if spheres.up_known else 0.0
             # Only the sphere's pixels: a 12-MP image read at a few thousand is zero elsewhere.
-            f = fit_sphere_light(luminance(rad[sp.rows, sp.cols]).astype(np.float64),
-                                 np.asarray(sat[sp.rows, sp.cols], dtype=bool), sp, up,
+            f = fit_sphere_light(luminance(sp.read(rad)).astype(np.float64),
+                                 np.asarray(sp.read(sat, any_of=True), dtype=bool), sp, up,
                                  params, k, kappa, sph.center, sph.radius)
             if f.ok and np.isfinite(f.relative_rms):
                 R[j, k] = f.relative_rms

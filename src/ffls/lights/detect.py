@@ -565,7 +565,7 @@ MAX_CHROMA_DIFFERENCE = 0.03
 
 def sphere_chroma(radiance: NDArray, sp, direction: ArrayLike) -> FloatArray | None:
     """rg-chromaticity (2,) of a sphere's well-lit pixels (N·L > 0.3) in one photo, or None."""
-    rgb = np.asarray(radiance[sp.rows, sp.cols]).astype(np.float64)
+    rgb = np.asarray(sp.read(radiance)).astype(np.float64)
     lit = (sp.mean_normals @ np.asarray(direction, dtype=np.float64)) > 0.3
     lit &= np.all(np.isfinite(rgb), axis=1)
     if lit.sum() < 10:

@@ -105,11 +105,15 @@ def estimate_photo_light(
                 path, rows, cols, capture.camera.response, reference_exposure)
             if tuple(shape) != tuple(spheres.shape) or len(r) != len(rows):
                 return size_mismatch(name, shape, spheres)
-            # The pixels come back in `pixel_union`'s order: each sphere's in turn (no
-            # full-size image is made: that costs a fifth of a 12-MP photo's decoding).
-            cuts = np.cumsum([len(sp) for sp in pixels])[:-1]
-            at_pixels = ([luminance(v).astype(np.float64) for v in np.split(rgb, cuts)],
-                         np.split(np.asarray(clipped, dtype=bool), cuts))
+            # The samples come back in `pixel_union`'s order: each sphere's in turn (no
+            # full-size image is made: that costs a fifth of a 12-MP photo's decoding), and
+            # each pixel's cell of samples together (`SpherePixels.reduce`).
+            cuts = np.cumsum([len(sp) * sp.samples_per_pixel for sp in pixels])[:-1]
+            at_pixels = ([luminance(sp.reduce(v)).astype(np.float64)
+                          for sp, v in zip(pixels, np.split(rgb, cuts), strict=True)],
+                         [sp.reduce(m, any_of=True) for sp, m in
+                          zip(pixels, np.split(np.asarray(clipped, dtype=bool), cuts),
+                              strict=True)])
     except FflsError as exc:
         return _rejected(name, f"cannot read the photo ({getattr(exc, 'problem', exc)})")
     except (OSError, ValueError) as exc:
@@ -125,12 +129,17 @@ def estimate_photo_light(
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
-    if re_read and _crescent_rejected(entry, spheres, pixels):
+    if re_read and _crescent_lost(entry, spheres, pixels):
         # A light nearly behind the spheres lights a crescent at their rims that a large
         # sphere's pixel lattice (`LightsParams.one_ray_pixels`) samples too thinly to count:
-        # read the photo again on a lattice `RE_READ_FACTOR` times as dense.  Rare (1 photo
-        # in 500 of issue 10's 12-MP capture, which is then accepted), so cheap.
-        dense = replace(params, one_ray_pixels=RE_READ_FACTOR * params.one_ray_pixels)
+        # read the photo again on a lattice `RE_READ_FACTOR` times as dense, and keep that
+        # reading if it is accepted.  An accepted photo is read with its cells as before (on
+        # issue 10's 12-MP capture its worst photo, two spheres lost, 1.09° → 0.70°; read one
+        # sample a pixel, 1.95°: the rim's blurred pixels); a rejected one a sample a pixel,
+        # for a dense lattice's cells still miss the crescent (photo 0423 stays rejected
+        # read so, and is found 0.43° off read a sample a pixel).
+        dense = replace(params, one_ray_pixels=RE_READ_FACTOR * params.one_ray_pixels,
+                        cell_samples=params.cell_samples if entry.ok else 1)
         again = estimate_photo_light(path, capture, spheres, dense, fit_pixels(spheres, dense),
                                      name, reference_exposure, re_read=False)
         if again.ok:
@@ -146,11 +155,11 @@ def estimate_photo_light(
 RE_READ_FACTOR = 6
 
 
-def _crescent_rejected(entry: LightEntry, spheres: SpheresResult,
-                       pixels: Sequence[SpherePixels]) -> bool:
-    """Whether a rejected photo lost a sphere for its lit-pixel count on a thinned lattice
-    (the cap of a sphere fitted one ray a pixel) — the case a denser read can mend."""
-    if entry.ok or not entry.per_sphere:
+def _crescent_lost(entry: LightEntry, spheres: SpheresResult,
+                   pixels: Sequence[SpherePixels]) -> bool:
+    """Whether a photo lost a sphere for its lit-pixel count on a thinned lattice (the cap of
+    a sphere fitted one ray a pixel) — the case a denser read can mend."""
+    if not entry.per_sphere:
         return False
     # Fitted one ray a pixel, and capped (`ffls.lights.spheres.sphere_pixels`).
     thinned = [s.circle_px[2] >= ONE_RAY_FROM_PX and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
@@ -183,11 +192,12 @@ def _gather_photos(paths: Sequence[Path], rows, cols, response, reference, jobs:
 
 
 def pixel_union(pixels: Sequence[SpherePixels]) -> tuple[np.ndarray, np.ndarray]:
-    """(rows, cols) of every sphere's pixels, concatenated: what a photo's light fit reads."""
+    """(rows, cols) of every sphere's pixel samples (`SpherePixels.samples`), concatenated:
+    what a photo's light fit reads."""
     if not pixels:
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    return (np.concatenate([sp.rows for sp in pixels]),
-            np.concatenate([sp.cols for sp in pixels]))
+    return (np.concatenate([sp.samples[0] for sp in pixels]),
+            np.concatenate([sp.samples[1] for sp in pixels]))
 
 
 def sphere_windows(spheres: SpheresResult, reach: float = 1.15, pad: float = 4.0
@@ -319,7 +329,8 @@ def prepare_spheres(
         # With a margin: the calibration moves centres, and a pixel it then needs but that
         # was not read would be taken for a black one.
         rows, cols = spheres.read_pixels(grow_px=2.0,
-                                         max_pixels_one_ray=params.one_ray_pixels)
+                                         max_pixels_one_ray=params.one_ray_pixels,
+                                         cell_samples=params.cell_samples)
         if want_floor or (params.floor_kappa and params.bounce):
             # The floor's ring: its normal (`with_floor_normal`) or its albedo (`floor_kappa`).
             f_rows, f_cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)

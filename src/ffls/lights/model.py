@@ -71,7 +71,8 @@ from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 FloatArray = NDArray[np.float64]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
-LIGHTS_VERSION = 4  # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read
+# 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means
+LIGHTS_VERSION = 5
 
 
 @dataclass(frozen=True)
@@ -161,6 +162,10 @@ class LightsParams:
         five times the fits' cost.
     glossy_center_px : float — the standard error (pixels) of a glossy sphere's highlight
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
+    cell_samples : int — each of those thinned pixels is read as the mean of this many
+        squared image samples over its lattice cell (1: the pixel alone), so that the fits
+        see most of the photo's information at the cost of `one_ray_pixels` rays
+        (`ffls.lights.spheres.sphere_pixels`).
     """
 
     footprint: str = "box4"
@@ -196,6 +201,7 @@ class LightsParams:
     highlight_cone_deg: float = 0.0
     glossy_center_px: float = 0.25
     one_ray_pixels: int = 1000
+    cell_samples: int = 5
     calibration_max_rms: float = 0.02
     floor_kappa: bool = False
     kind: str = "matte"
@@ -212,7 +218,7 @@ def fit_pixels(spheres: SpheresResult, params: LightsParams) -> list[SpherePixel
     (``min_cos_view``) and cap on a large sphere (``one_ray_pixels``) — one place, so that the
     screening, calibration and photos' fits read a sphere alike."""
     return spheres.pixels(footprint_from_name(params.footprint), params.min_cos_view,
-                          params.one_ray_pixels)
+                          params.one_ray_pixels, params.cell_samples)
 
 
 # --------------------------------------------------------------------------------------------
@@ -773,8 +779,8 @@ def estimate_light(
         sat = (saturated if getattr(saturated, "dtype", None) == np.bool_
                else np.asarray(saturated, dtype=bool))
         # Only the spheres' pixels: a 12-megapixel photo read in windows is zero elsewhere.
-        values = [luminance(rad[sp.rows, sp.cols]).astype(np.float64) for sp in pixels]
-        sats = [sat[sp.rows, sp.cols] for sp in pixels]
+        values = [luminance(sp.read(rad)).astype(np.float64) for sp in pixels]
+        sats = [sp.read(sat, any_of=True) for sp in pixels]
     kappa = np.array([s.bounce if spheres.up_known else 0.0 for s in spheres.spheres])
     shapes = BounceShapes()  # the bounce integrals of this photo, shared by its fits
     fits = [fit_sphere_light(v, s, sp, up, params, k, kappa[k], sph.center, sph.radius,

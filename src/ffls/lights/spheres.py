@@ -49,6 +49,8 @@ SPHERES_VERSION = 9
 # From this outline radius (pixels) on, a sphere is fitted one ray a pixel, on a lattice
 # capped at `LightsParams.one_ray_pixels` (`sphere_pixels`).
 ONE_RAY_FROM_PX = 64.0
+# A thinned pixel's cell spans at most this share of the sphere's radius (`sphere_pixels`).
+MAX_CELL_SPAN = 1.0 / 16.0
 
 
 # --------------------------------------------------------------------------------------------
@@ -459,6 +461,9 @@ class SpherePixels:
     weights : (S,) float — the footprint's sub-ray weights (sum 1).
     cos_view : (M,) float — smallest cosine between a sub-ray's normal and the direction to
         the camera (1 at the disc centre, 0 at the grazing rim).
+    cells : (M, Q, 2) int or None — for a thinned large sphere, the image samples (row, col)
+        whose mean each pixel's value is (its lattice cell, `cell_offsets`); None: the pixel
+        alone.  Read values through `read` / `reduce`.
     """
 
     rows: NDArray[np.intp]
@@ -468,12 +473,42 @@ class SpherePixels:
     points: FloatArray
     weights: FloatArray
     cos_view: FloatArray
+    cells: NDArray[np.intp] | None = None
 
     def subset(self, index: NDArray) -> SpherePixels:
         """The pixels at `index` (an integer array or boolean mask)."""
         return SpherePixels(self.rows[index], self.cols[index], self.rays[index],
                             self.normals[index], self.points[index], self.weights,
-                            self.cos_view[index])
+                            self.cos_view[index],
+                            None if self.cells is None else self.cells[index])
+
+    @property
+    def samples_per_pixel(self) -> int:
+        """Q: how many image samples each pixel's value is read from (1: the pixel alone)."""
+        return 1 if self.cells is None else self.cells.shape[1]
+
+    @property
+    def samples(self) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(M·Q,) rows and cols of every image sample the pixels are read from, pixel-major."""
+        if self.cells is None:
+            return self.rows, self.cols
+        return self.cells[..., 0].ravel(), self.cells[..., 1].ravel()
+
+    def reduce(self, values: ArrayLike, any_of: bool = False) -> NDArray:
+        """(M·Q, ...) values at `samples` → (M, ...): each pixel's mean over its samples
+        (`any_of`: whether any of them is True — a saturation mask)."""
+        v = np.asarray(values)
+        if self.cells is None:
+            return v
+        v = v.reshape(len(self.rows), self.samples_per_pixel, *v.shape[1:])
+        return v.any(axis=1) if any_of else v.mean(axis=1)
+
+    def read(self, image: Any, any_of: bool = False) -> NDArray:
+        """The pixels' values in `image` — (H, W) or (H, W, C), or anything indexed by integer
+        arrays (`ffls.imaging.windows.PixelImage`) — each the mean of its samples (`any_of`:
+        any of them, for a boolean mask)."""
+        rows, cols = self.samples
+        return self.reduce(image[rows, cols], any_of)
 
     def moved(self, center: ArrayLike, radius: float) -> SpherePixels:
         """The same pixels and sub-rays on a sphere moved to `center` (for centre refinement;
@@ -485,7 +520,8 @@ class SpherePixels:
         pts = self.rays * t[..., None]
         normals = (pts - c) / radius
         cosv = -np.einsum("msk,msk->ms", normals, self.rays).min(axis=1)
-        return SpherePixels(self.rows, self.cols, self.rays, normals, pts, self.weights, cosv)
+        return SpherePixels(self.rows, self.cols, self.rays, normals, pts, self.weights, cosv,
+                            self.cells)
 
     @property
     def mean_normals(self) -> FloatArray:
@@ -498,11 +534,12 @@ class SpherePixels:
 
 def _disc_lattice(u0: float, v0: float, r0: float, shape: tuple[int, int], max_pixels: int,
                   excluded: Sequence[tuple[int, int]] = (), grow_px: float = 0.0
-                  ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+                  ) -> tuple[NDArray[np.intp], NDArray[np.intp], int]:
     """(rows, cols) of the pixels within ``r0 − 0.5 + grow_px`` of (u0, v0), thinned on a
     stride lattice anchored at the image origin so that at most `max_pixels` of the ungrown
     disc remain.  Anchored, not at the disc's corner: a centre that moves by a pixel keeps the
-    same lattice, so the pixels read for one geometry are still those of the next."""
+    same lattice, so the pixels read for one geometry are still those of the next.  Returns
+    (rows, cols, stride)."""
     h, w = shape
     pad = r0 * 1.05 + 2 + grow_px
     j0, j1 = max(0, int(np.floor(v0 - pad))), min(h, int(np.ceil(v0 + pad)) + 1)
@@ -525,22 +562,75 @@ def _disc_lattice(u0: float, v0: float, r0: float, shape: tuple[int, int], max_p
     if stride > 1:
         keep = (jj % stride == 0) & (ii % stride == 0)
         jj, ii = jj[keep], ii[keep]
-    return jj.astype(np.intp), ii.astype(np.intp)
+    return jj.astype(np.intp), ii.astype(np.intp), stride
+
+
+def cell_offsets(stride: int, samples: int) -> NDArray[np.intp]:
+    """(Q, 2) (row, col) offsets of the image samples a thinned pixel is read as: `samples` ×
+    `samples` of them (fewer when the cell is smaller) spread evenly over the (2h + 1)-pixel
+    square about it, h = (stride − 1) // 2 — within its lattice cell, so that no two pixels
+    share a sample.  [[0, 0]] for an unthinned lattice or one sample."""
+    h = (int(stride) - 1) // 2
+    n = max(1, min(int(samples), 2 * h + 1))
+    if n == 1:
+        return np.zeros((1, 2), dtype=np.intp)
+    g = np.unique(np.round(np.linspace(-h, h, n)).astype(np.intp))
+    dr, dc = np.meshgrid(g, g, indexing="ij")
+    return np.stack([dr.ravel(), dc.ravel()], axis=-1)
+
+
+def cell_span(stride: int, radius_px: float) -> int:
+    """Pixels a thinned pixel's cell spans: its lattice stride, at most `MAX_CELL_SPAN` of the
+    sphere's radius (`sphere_pixels`)."""
+    return int(min(stride, max(1, np.floor(MAX_CELL_SPAN * radius_px))))
+
+
+def _with_cells(rows: NDArray[np.intp], cols: NDArray[np.intp], cell: NDArray[np.intp],
+                shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Every sample (`cell` about each pixel) within the image, pixel-major."""
+    r = (rows[:, None] + cell[None, :, 0]).ravel()
+    c = (cols[:, None] + cell[None, :, 1]).ravel()
+    ok = (r >= 0) & (r < shape[0]) & (c >= 0) & (c < shape[1])
+    return r[ok], c[ok]
+
+
+def _cell_samples(rows: NDArray[np.intp], cols: NDArray[np.intp], offsets: NDArray[np.intp],
+                  center: FloatArray, radius: float, K: ArrayLike, distortion: ArrayLike | None,
+                  shape: tuple[int, int], min_cos_view: float
+                  ) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+    """(M, Q, 2) samples of each pixel's cell, and (M,) whether every one of them sees the
+    sphere as a kept pixel must (within the image, on the sphere, cos ≥ `min_cos_view`) —
+    the rule of a footprint's sub-rays (`sphere_pixels`)."""
+    rr = rows[:, None] + offsets[None, :, 0]
+    cc = cols[:, None] + offsets[None, :, 1]
+    inside = (rr >= 0) & (rr < shape[0]) & (cc >= 0) & (cc < shape[1])
+    rays = pixels_to_rays(np.stack([cc.ravel(), rr.ravel()], axis=-1).astype(np.float64),
+                          K, distortion)
+    t, hit = intersect_sphere(rays, center, radius)
+    normals = (rays * np.where(hit, t, 0.0)[:, None] - center) / radius
+    cosv = np.where(hit, -np.einsum("ij,ij->i", normals, rays), -1.0)
+    ok = np.all(inside & (cosv >= min_cos_view).reshape(rr.shape), axis=1)
+    return np.stack([rr, cc], axis=-1).astype(np.intp), ok
 
 
 def sphere_read_pixels(
     center: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
     shape: tuple[int, int], max_pixels: int = 6000,
     excluded: Sequence[tuple[int, int]] = (), one_ray_from_px: float = ONE_RAY_FROM_PX,
-    max_pixels_one_ray: int = 1000, grow_px: float = 2.0,
+    max_pixels_one_ray: int = 1000, grow_px: float = 2.0, cell_samples: int = 1,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """(rows, cols) a fit must read so that `sphere_pixels` of this sphere moved by up to
     `grow_px` pixels finds every pixel it needs (the shading calibration moves centres); the
-    same thinning as `sphere_pixels` (its defaults), on the same image-anchored lattice."""
+    same thinning as `sphere_pixels` (its defaults), on the same image-anchored lattice, and
+    the same cells (`cell_samples`)."""
     u0, v0, r0 = outline_circle(np.asarray(center, dtype=np.float64), radius, K, distortion)
-    if r0 >= one_ray_from_px:
+    one_ray = r0 >= one_ray_from_px
+    if one_ray:
         max_pixels = min(max_pixels, max_pixels_one_ray)
-    return _disc_lattice(u0, v0, r0, shape, max_pixels, excluded, grow_px)
+    jj, ii, stride = _disc_lattice(u0, v0, r0, shape, max_pixels, excluded, grow_px)
+    if one_ray and cell_samples > 1 and stride > 1:
+        return _with_cells(jj, ii, cell_offsets(cell_span(stride, r0), cell_samples), shape)
+    return jj, ii
 
 
 def sphere_pixels(
@@ -555,6 +645,7 @@ def sphere_pixels(
     excluded: Sequence[tuple[int, int]] = (),
     one_ray_from_px: float = ONE_RAY_FROM_PX,
     max_pixels_one_ray: int = 1000,
+    cell_samples: int = 1,
 ) -> SpherePixels:
     """Intersect every sub-ray of the pixels inside a sphere's outline with the sphere.
 
@@ -568,6 +659,28 @@ def sphere_pixels(
     photo's sphere then costs the fits less than a 400 × 300 one's (whose ~2000 pixels carry
     16 sub-rays each), and the light fits of a photo cost about what its decoding does.
 
+    A thinned pixel of such a sphere stands for its lattice cell: with `cell_samples` > 1 its
+    value is read as the mean of `cell_samples`² image samples spread over the cell
+    (`cell_offsets`, `SpherePixels.read`), modelled by the one ray at its centre.  Reading one
+    pixel in s² throws away most of the photo's information: on issue 10's 12-MP recipe
+    (1000 of ~200 000 pixels a sphere) the median error was 0.205° where the same renders'
+    400 × 300 originals, whose fits see every pixel, gave 0.133° (`docs/benchmarks.md`,
+    12 MP, stop 8).
+
+    A cell spans its lattice stride s, at most `MAX_CELL_SPAN` r (`cell_span`): its mean
+    departs from the shading at its centre by (s²/24) ∇², 1.6·10⁻⁴ of the scale at the
+    disc's middle for s = r/16, more towards the rim and at the terminator's kink.  On
+    analytic, noise-free spheres of 71 px (a crescent lit from behind, `tests/test_lights.py`)
+    cells of s = 10 put the lights up to 0.70° off, of s = 4 0.05°; issue 10's 12-MP spheres
+    (r 253–354 px, stride 14–20 px) are read on whole cells.
+
+    A cell obeys the rule of a footprint's sub-rays — every sample on the sphere with cos ≥
+    `min_cos_view` — or its pixel is left out.  Near the rim the normal turns by s/(r cos)
+    across a cell and a blurred photo mixes the background in: taking the part of a rim cell
+    on the sphere at its mean position put that median at 0.254°, and reading the rim's
+    pixels alone between the cells at 0.24–0.32° (those single, noisy pixels also pulled the
+    calibrated depths 6 mm nearer, where the cells alone put them within 0.5 mm).
+
     Parameters
     ----------
     center : (3,) array_like — camera frame; radius : float — capture units.
@@ -579,7 +692,12 @@ def sphere_pixels(
     if r0 >= one_ray_from_px:
         footprint = footprint_from_name("center")
         max_pixels = min(max_pixels, max_pixels_one_ray)
-    jj, ii = _disc_lattice(u0, v0, r0, shape, max_pixels, excluded)
+    jj, ii, stride = _disc_lattice(u0, v0, r0, shape, max_pixels, excluded)
+    cells = None
+    if r0 >= one_ray_from_px and cell_samples > 1 and stride > 1:
+        offsets = cell_offsets(cell_span(stride, r0), cell_samples)
+        cells, cell_ok = _cell_samples(jj, ii, offsets, c, radius, K, distortion, shape,
+                                       min_cos_view)
     S = len(footprint.weights)
     sub = np.stack([ii[:, None] + footprint.offsets[None, :, 0],
                     jj[:, None] + footprint.offsets[None, :, 1]], axis=-1).reshape(-1, 2)
@@ -591,11 +709,15 @@ def sphere_pixels(
     cosv = np.where(hit, cosv, -1.0).reshape(-1, S)
     cos_min = cosv.min(axis=1)
     keep = cos_min >= min_cos_view
+    if cells is not None:
+        # A cell that does not fit the sphere is left out, as a footprint that does not.
+        keep &= cell_ok
     return SpherePixels(
         rows=jj[keep].astype(np.intp), cols=ii[keep].astype(np.intp),
         rays=rays.reshape(-1, S, 3)[keep], normals=normals.reshape(-1, S, 3)[keep],
         points=pts.reshape(-1, S, 3)[keep],
         weights=np.asarray(footprint.weights, dtype=np.float64), cos_view=cos_min[keep],
+        cells=None if cells is None else cells[keep],
     )
 
 
@@ -705,20 +827,21 @@ class SpheresResult:
         return hashlib.sha256(json.dumps(self.to_dict(), sort_keys=True).encode()).hexdigest()
 
     def pixels(self, footprint: Footprint | None = None, min_cos_view: float = 0.2,
-               max_pixels_one_ray: int = 1000) -> list[SpherePixels]:
+               max_pixels_one_ray: int = 1000, cell_samples: int = 1) -> list[SpherePixels]:
         """The shading pixels of every sphere (see `sphere_pixels`)."""
         return [sphere_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
                               footprint, min_cos_view, excluded=s.excluded,
-                              max_pixels_one_ray=max_pixels_one_ray)
+                              max_pixels_one_ray=max_pixels_one_ray, cell_samples=cell_samples)
                 for s in self.spheres]
 
-    def read_pixels(self, grow_px: float = 2.0, max_pixels_one_ray: int = 1000
-                    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-        """(rows, cols) covering every sphere's pixels after its centre moves by up to
-        `grow_px` pixels (see `sphere_read_pixels`), concatenated."""
+    def read_pixels(self, grow_px: float = 2.0, max_pixels_one_ray: int = 1000,
+                    cell_samples: int = 1) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """(rows, cols) covering every sphere's pixels, and their cells' samples, after its
+        centre moves by up to `grow_px` pixels (see `sphere_read_pixels`), concatenated."""
         sets = [sphere_read_pixels(s.center, s.radius, self.K, self.distortion, self.shape,
                                    excluded=s.excluded, grow_px=grow_px,
-                                   max_pixels_one_ray=max_pixels_one_ray)
+                                   max_pixels_one_ray=max_pixels_one_ray,
+                                   cell_samples=cell_samples)
                 for s in self.spheres]
         if not sets:
             return np.zeros(0, np.intp), np.zeros(0, np.intp)
