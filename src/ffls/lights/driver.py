@@ -129,19 +129,23 @@ def estimate_photo_light(
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
-    if re_read and _crescent_lost(entry, spheres, pixels):
+    lost = _crescent_lost(entry, spheres, pixels) if re_read else []
+    if lost:
         # A light nearly behind the spheres lights a crescent at their rims that a large
         # sphere's pixel lattice (`LightsParams.one_ray_pixels`) samples too thinly to count:
-        # read the photo again on a lattice `RE_READ_FACTOR` times as dense, and keep that
-        # reading if it is accepted.  An accepted photo is read with its cells as before (on
-        # issue 10's 12-MP capture its worst photo, two spheres lost, 1.09° → 0.70°; read one
-        # sample a pixel, 1.95°: the rim's blurred pixels); a rejected one a sample a pixel,
-        # for a dense lattice's cells still miss the crescent (photo 0423 stays rejected
-        # read so, and is found 0.43° off read a sample a pixel).
+        # read those spheres again on a lattice `RE_READ_FACTOR` times as dense, and keep that
+        # reading if it is accepted.  In an accepted photo they are read with cells as before
+        # (on issue 10's 12-MP capture its worst photo, two spheres lost, 1.09° → 0.70°; read
+        # a sample a pixel, 1.95°: the rim's blurred pixels); in a rejected one a sample a
+        # pixel, for a dense lattice's cells still miss the crescent (photo 0423 stays
+        # rejected read so, and is found 0.43° off read a sample a pixel).
         dense = replace(params, one_ray_pixels=RE_READ_FACTOR * params.one_ray_pixels,
                         cell_samples=params.cell_samples if entry.ok else 1)
-        again = estimate_photo_light(path, capture, spheres, dense, fit_pixels(spheres, dense),
-                                     name, reference_exposure, re_read=False)
+        dense_pixels = fit_pixels(spheres, dense)
+        again = estimate_photo_light(
+            path, capture, spheres, params,
+            [dense_pixels[k] if k in lost else sp for k, sp in enumerate(pixels)],
+            name, reference_exposure, re_read=False)
         if again.ok:
             again.extra["re_read_pixels"] = int(dense.one_ray_pixels)
             return again
@@ -156,16 +160,14 @@ RE_READ_FACTOR = 6
 
 
 def _crescent_lost(entry: LightEntry, spheres: SpheresResult,
-                   pixels: Sequence[SpherePixels]) -> bool:
-    """Whether a photo lost a sphere for its lit-pixel count on a thinned lattice (the cap of
-    a sphere fitted one ray a pixel) — the case a denser read can mend."""
-    if not entry.per_sphere:
-        return False
+                   pixels: Sequence[SpherePixels]) -> list[int]:
+    """The spheres a photo lost for their lit-pixel count on a thinned lattice (the cap of a
+    sphere fitted one ray a pixel) — the case a denser read can mend."""
     # Fitted one ray a pixel, and capped (`ffls.lights.spheres.sphere_pixels`).
     thinned = [s.circle_px[2] >= ONE_RAY_FROM_PX and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
                for sp, s in zip(pixels, spheres.spheres, strict=True)]
-    return any(thinned[int(row["sphere"])] and "lit pixels" in (row.get("reason") or "")
-               for row in entry.per_sphere)
+    return sorted(int(row["sphere"]) for row in entry.per_sphere or []
+                  if thinned[int(row["sphere"])] and "lit pixels" in (row.get("reason") or ""))
 
 
 def _gather_one(task) -> tuple | None:
