@@ -141,10 +141,12 @@ def estimate_photo_light(
         # rejected read so, and is found 0.43° off read a sample a pixel).
         dense = replace(params, one_ray_pixels=RE_READ_FACTOR * params.one_ray_pixels,
                         cell_samples=params.cell_samples if entry.ok else 1)
-        dense_pixels = fit_pixels(spheres, dense)
+        # Only the lost spheres' lattices are made again (a large disc's costs 20 ms).
+        denser = {k: fit_pixels(replace(spheres, spheres=[spheres.spheres[k]]), dense)[0]
+                  for k in lost}
         again = estimate_photo_light(
             path, capture, spheres, params,
-            [dense_pixels[k] if k in lost else sp for k, sp in enumerate(pixels)],
+            [denser.get(k, sp) for k, sp in enumerate(pixels)],
             name, reference_exposure, re_read=False)
         if again.ok:
             again.extra["re_read_pixels"] = int(dense.one_ray_pixels)
