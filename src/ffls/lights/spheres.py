@@ -698,6 +698,12 @@ def sphere_pixels(
         offsets = cell_offsets(cell_span(stride, r0), cell_samples)
         cells, cell_ok = _cell_samples(jj, ii, offsets, c, radius, K, distortion, shape,
                                        min_cos_view)
+        if len(excluded):
+            # No sample on a pixel something in front of the sphere hides (`occluded_pixels`).
+            ex = np.asarray(excluded, dtype=np.int64).reshape(-1, 2)
+            flat = cells[..., 0].astype(np.int64) * shape[1] + cells[..., 1]
+            hidden = np.isin(flat, ex[:, 0] * shape[1] + ex[:, 1]).any(axis=1)
+            cell_ok &= ~hidden
     S = len(footprint.weights)
     sub = np.stack([ii[:, None] + footprint.offsets[None, :, 0],
                     jj[:, None] + footprint.offsets[None, :, 1]], axis=-1).reshape(-1, 2)
