@@ -156,10 +156,10 @@ class LightsParams:
         ``circles``); each sphere takes the kind of the hint nearest its circle.
     one_ray_pixels : int — at most this many pixels of a sphere large enough to be modelled
         one ray a pixel (`ffls.lights.spheres.sphere_pixels`, from 64 px radius): the fits' cost
-        grows with it and their noise falls as its square root.  1000 keeps a 12-MP shoot
-        within three times its decoding.  Read one pixel each (``cell_samples = 1``), the
-        issue's upscaled 12-MP recipe gave median 0.209° at 1000 and 0.133° at 6000 for about
-        five times the fits' cost; read as cell means, 0.093° at 1000 (`docs/benchmarks.md`,
+        grows with it and their noise falls as its square root.  At 1000 a 12-MP shoot takes
+        2.9–3.5 times its decoding.  Read one pixel each (``cell_samples = 1``), the issue's
+        upscaled 12-MP recipe gave median 0.209° at 1000 and 0.133° at 6000 for about five
+        times the fits' cost; read as cell means, 0.093° at 1000 (`docs/benchmarks.md`,
         12 MP, stops 6 and 8).
     glossy_center_px : float — the standard error (pixels) of a glossy sphere's highlight
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
