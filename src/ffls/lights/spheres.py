@@ -585,13 +585,21 @@ def cell_span(stride: int, radius_px: float) -> int:
     return int(min(stride, max(1, np.floor(MAX_CELL_SPAN * radius_px))))
 
 
+def _cell_grid(rows: NDArray[np.intp], cols: NDArray[np.intp], offsets: NDArray[np.intp],
+               shape: tuple[int, int]
+               ) -> tuple[NDArray[np.intp], NDArray[np.intp], NDArray[np.bool_]]:
+    """(M, Q) rows and cols of each pixel's samples (`offsets` about it), and which of them
+    lie within the image."""
+    rr = rows[:, None] + offsets[None, :, 0]
+    cc = cols[:, None] + offsets[None, :, 1]
+    return rr, cc, (rr >= 0) & (rr < shape[0]) & (cc >= 0) & (cc < shape[1])
+
+
 def _with_cells(rows: NDArray[np.intp], cols: NDArray[np.intp], cell: NDArray[np.intp],
                 shape: tuple[int, int]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Every sample (`cell` about each pixel) within the image, pixel-major."""
-    r = (rows[:, None] + cell[None, :, 0]).ravel()
-    c = (cols[:, None] + cell[None, :, 1]).ravel()
-    ok = (r >= 0) & (r < shape[0]) & (c >= 0) & (c < shape[1])
-    return r[ok], c[ok]
+    rr, cc, inside = _cell_grid(rows, cols, cell, shape)
+    return rr[inside], cc[inside]
 
 
 def _cell_samples(rows: NDArray[np.intp], cols: NDArray[np.intp], offsets: NDArray[np.intp],
@@ -601,9 +609,7 @@ def _cell_samples(rows: NDArray[np.intp], cols: NDArray[np.intp], offsets: NDArr
     """(M, Q, 2) samples of each pixel's cell, and (M,) whether every one of them sees the
     sphere as a kept pixel must (within the image, on the sphere, cos ≥ `min_cos_view`) —
     the rule of a footprint's sub-rays (`sphere_pixels`)."""
-    rr = rows[:, None] + offsets[None, :, 0]
-    cc = cols[:, None] + offsets[None, :, 1]
-    inside = (rr >= 0) & (rr < shape[0]) & (cc >= 0) & (cc < shape[1])
+    rr, cc, inside = _cell_grid(rows, cols, offsets, shape)
     rays = pixels_to_rays(np.stack([cc.ravel(), rr.ravel()], axis=-1).astype(np.float64),
                           K, distortion)
     t, hit = intersect_sphere(rays, center, radius)
