@@ -59,11 +59,19 @@ def test_a_cells_samples_all_see_the_sphere_and_are_read_by_the_calibration():
     mask = img > 0.999
     assert np.array_equal(sp.read(mask, any_of=True),
                           mask[sp.cells[..., 0], sp.cells[..., 1]].any(axis=1))
-    # A cell with a sample on a pixel the object hides is left out, its neighbours kept.
+    # A sample on a pixel that does not show the sphere is read as its cell's own pixel: the
+    # cell stays, its mean over what shows the sphere; a hidden lattice pixel drops its cell.
     hidden = (int(sp.cells[10, 3, 0]), int(sp.cells[10, 3, 1]))
     sp_ex = sphere_pixels(c, 0.06, K12, None, SHAPE12, cell_samples=5, excluded=[hidden])
-    assert len(sp_ex) == len(sp) - 1
+    assert len(sp_ex) == len(sp)
     assert hidden not in set(zip(*(a.tolist() for a in sp_ex.samples), strict=True))
+    expected = sp.cells[10].copy()
+    expected[3] = (sp.rows[10], sp.cols[10])
+    assert np.array_equal(sp_ex.cells[10], expected)
+    assert np.array_equal(np.delete(sp_ex.cells, 10, axis=0), np.delete(sp.cells, 10, axis=0))
+    own = (int(sp.rows[10]), int(sp.cols[10]))
+    sp_own = sphere_pixels(c, 0.06, K12, None, SHAPE12, cell_samples=5, excluded=[own])
+    assert len(sp_own) == len(sp) - 1
     # One sample: the pixel itself, as before.
     one = sphere_pixels(c, 0.06, K12, None, SHAPE12)
     assert one.cells is None and np.array_equal(one.read(img), img[one.rows, one.cols])
