@@ -168,28 +168,78 @@ def gather_radiance(
     return (h, w), r, c, rad, lin.saturated[0], lin.exposure_scale, dict(decoded.metadata)
 
 
+class PixelIndex:
+    """Where each of a set of known pixels sits, for the photos gathered at those pixels.
+
+    The sorted flat indices are made once for all the photos of a `ScatteredPhotos` (the
+    calibration gathers two dozen photos at the same pixels and reads each a score of times),
+    and the lookup of a query — a sphere's samples, asked of every photo — is remembered.
+
+    Parameters
+    ----------
+    shape : (H, W); rows, cols : (P,) int — the known pixels (unique).
+    """
+
+    # Queries remembered: each sphere's samples and a few subsets of them.
+    MEMO = 64
+
+    def __init__(self, shape: tuple[int, int], rows: NDArray, cols: NDArray) -> None:
+        self.shape = (int(shape[0]), int(shape[1]))
+        self.flat = np.asarray(rows, dtype=np.int64) * self.shape[1] + np.asarray(cols, np.int64)
+        self._order = np.argsort(self.flat, kind="stable")
+        self._sorted = self.flat[self._order]
+        self._memo: dict[tuple, tuple[NDArray, NDArray, NDArray, NDArray]] = {}
+
+    def lookup(self, rows: NDArray, cols: NDArray) -> tuple[NDArray[np.intp], NDArray[np.bool_]]:
+        """(positions in the known pixels' own order, found) of the query pixels (any equal
+        shapes).  Raises IndexError for a pixel outside the image."""
+        key = (rows.shape, rows.dtype.str, hash(rows.tobytes()), hash(cols.tobytes()))
+        hit = self._memo.get(key)
+        if hit is not None and np.array_equal(hit[0], rows) and np.array_equal(hit[1], cols):
+            return hit[2], hit[3]
+        r, c = (k.astype(np.int64) for k in np.broadcast_arrays(rows, cols))
+        h, w = self.shape
+        r = np.where(r < 0, r + h, r)
+        c = np.where(c < 0, c + w, c)
+        if np.any((r < 0) | (r >= h) | (c < 0) | (c >= w)):
+            raise IndexError("pixel index out of the image")
+        flat = r * w + c
+        n = len(self._sorted)
+        if n:
+            at = np.minimum(np.searchsorted(self._sorted, flat), n - 1)
+            found = self._sorted[at] == flat
+            pos = self._order[at]
+        else:
+            found = np.zeros(flat.shape, dtype=bool)
+            pos = np.zeros(flat.shape, dtype=np.intp)
+        if len(self._memo) >= self.MEMO:
+            self._memo.pop(next(iter(self._memo)))
+        self._memo[key] = (rows.copy(), cols.copy(), pos, found)
+        return pos, found
+
+
 class PixelImage:
     """A full-size image known at a few pixels (zero elsewhere), read at pixel indices.
 
-    ``image[rows, cols]`` with integer arrays looks the pixels up (a binary search in the
-    sorted flat indices); anything else — slices, ``np.asarray``, ufuncs — sees the full-size
-    array, made on first use.  The light fits read a photo only at its spheres' pixels, and a
-    zeroed 12-MP float image costs 15 ms to make: the sphere calibration reads each of its
-    photos a score of times.
+    ``image[rows, cols]`` with integer arrays looks the pixels up (`PixelIndex`: a binary
+    search in the sorted flat indices, shared by the photos gathered at the same pixels);
+    anything else — slices, ``np.asarray``, ufuncs — sees the full-size array, made on first
+    use.  The light fits read a photo only at its spheres' pixels, and a zeroed 12-MP float
+    image costs 15 ms to make: the sphere calibration reads each of its photos a score of
+    times.
 
     Parameters
     ----------
     shape : (H, W) or (H, W, C); rows, cols : (P,) int — the known pixels (unique).
     values : (P,) or (P, C) — their values.
+    index : PixelIndex, optional — of (H, W), `rows`, `cols` (made when omitted).
     """
 
     def __init__(self, shape: tuple[int, ...], rows: NDArray, cols: NDArray,
-                 values: NDArray) -> None:
+                 values: NDArray, index: PixelIndex | None = None) -> None:
         self.shape = tuple(int(x) for x in shape)
-        flat = np.asarray(rows, dtype=np.int64) * self.shape[1] + np.asarray(cols, np.int64)
-        order = np.argsort(flat, kind="stable")
-        self._flat = flat[order]
-        self._values = np.asarray(values)[order]
+        self._index = index if index is not None else PixelIndex(self.shape[:2], rows, cols)
+        self._values = np.asarray(values)
         self._dense: NDArray | None = None
 
     @property
@@ -204,7 +254,7 @@ class PixelImage:
         """The full-size array (zero at the pixels not known)."""
         if self._dense is None:
             out = np.zeros(self.shape, dtype=self._values.dtype)
-            out.reshape((-1,) + self.shape[2:])[self._flat] = self._values
+            out.reshape((-1,) + self.shape[2:])[self._index.flat] = self._values
             self._dense = out
         return self._dense
 
@@ -215,20 +265,12 @@ class PixelImage:
     def __getitem__(self, key):
         if (isinstance(key, tuple) and len(key) == 2 and self._dense is None
                 and all(isinstance(k, np.ndarray) and k.dtype.kind in "iu" for k in key)):
-            r, c = (k.astype(np.int64) for k in np.broadcast_arrays(*key))
-            h, w = self.shape[:2]
-            r = np.where(r < 0, r + h, r)
-            c = np.where(c < 0, c + w, c)
-            if np.any((r < 0) | (r >= h) | (c < 0) | (c >= w)):
-                raise IndexError("pixel index out of the image")
-            flat = r * w + c
-            pos = np.minimum(np.searchsorted(self._flat, flat), max(len(self._flat) - 1, 0))
-            found = (self._flat[pos] == flat) if len(self._flat) else np.zeros(flat.shape, bool)
-            zero = np.zeros((), dtype=self._values.dtype)
-            vals = self._values[pos] if len(self._flat) else np.zeros(
-                flat.shape + self.shape[2:], self._values.dtype)
+            pos, found = self._index.lookup(*key)
+            if not len(self._values):
+                return np.zeros(found.shape + self.shape[2:], self._values.dtype)
+            vals = self._values[pos]
             mask = found.reshape(found.shape + (1,) * (vals.ndim - found.ndim))
-            return np.where(mask, vals, zero)
+            return np.where(mask, vals, np.zeros((), dtype=self._values.dtype))
         return self.dense()[key]
 
 
@@ -239,19 +281,31 @@ class ScatteredPhotos(Sequence):
     A full-size image per photo held at once costs more than the photos: 24 zeroed 12-MP
     images are 3.5 GB that the first write of each page must back (transparent huge pages
     make a scattered write touch all of them) — 0.8 s a photo on the 2-core machine.  Read at
-    their pixels, the images are never made.
+    their pixels, the images are never made.  Photos gathered at the same pixels share one
+    `PixelIndex`.
     """
 
     def __init__(self, gathered: Sequence[tuple]) -> None:
         self._gathered = list(gathered)
+        self._index: list[PixelIndex] = []
+        made: list[tuple[PixelIndex, NDArray, NDArray]] = []
+        for g in self._gathered:
+            shape, rows, cols = (int(g[0][0]), int(g[0][1])), g[1], g[2]
+            same = [idx for idx, r, c in made if idx.shape == shape and
+                    np.array_equal(r, rows) and np.array_equal(c, cols)]
+            if not same:
+                same = [PixelIndex(shape, rows, cols)]
+                made.append((same[0], rows, cols))
+            self._index.append(same[0])
 
     def __len__(self) -> int:
         return len(self._gathered)
 
     def __getitem__(self, index: int) -> tuple[PixelImage, PixelImage]:
         (h, w), rows, cols, radiance, saturated = self._gathered[index][:5]
-        return (PixelImage((h, w, 3), rows, cols, radiance),
-                PixelImage((h, w), rows, cols, saturated))
+        idx = self._index[index]
+        return (PixelImage((h, w, 3), rows, cols, radiance, idx),
+                PixelImage((h, w), rows, cols, saturated, idx))
 
 
 def _to_rgb(bgr: NDArray) -> NDArray:
