@@ -243,16 +243,19 @@ def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambien
 
 def write_capture(folder: Path, scene: Scene, lights: list[dict], encoding: str = "exr",
                   ss: int = 6, ambient: float = 0.0, hints: bool = False,
-                  noise: float = 0.0, seed: int = 0) -> dict:
-    """Render a capture folder (ffls.toml, images/, truth.json); return the truth dict."""
+                  noise: float = 0.0, seed: int = 0, tint: tuple = (1.0, 1.0, 1.0)) -> dict:
+    """Render a capture folder (ffls.toml, images/, truth.json); return the truth dict.
+
+    `encoding` "jpg" stores 8-bit sRGB JPEGs (quality 95); `tint` is the light's colour, a
+    factor per channel on the whole render (the only light there is)."""
     folder = Path(folder)
     (folder / "images").mkdir(parents=True, exist_ok=True)
-    suffix = {"exr": "exr", "png8": "png", "png16": "png"}[encoding]
+    suffix = {"exr": "exr", "png8": "png", "png16": "png", "jpg": "jpg"}[encoding]
     rng = np.random.default_rng(seed)
     truth_lights = []
     st = scene.stage
     for i, light in enumerate(lights):
-        img = render(scene, light, ss=ss, ambient=ambient)
+        img = render(scene, light, ss=ss, ambient=ambient) * np.asarray(tint, np.float32)
         if noise:
             img = img + rng.normal(0, noise, img.shape).astype(np.float32)
         path = folder / "images" / f"{i:04d}.{suffix}"
@@ -261,7 +264,12 @@ def write_capture(folder: Path, scene: Scene, lights: list[dict], encoding: str 
         else:
             scale = light.get("exposure", 1.0)
             enc = linear_to_srgb(img * scale)
-            if encoding == "png8":
+            if encoding == "jpg":
+                import cv2
+
+                codes = np.round(np.clip(enc, 0, 1) * 255).astype(np.uint8)
+                cv2.imwrite(str(path), codes[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 95])
+            elif encoding == "png8":
                 write_png(path, np.round(enc * 255).astype(np.uint8))
             else:
                 write_png(path, np.round(enc * 65535).astype(np.uint16))

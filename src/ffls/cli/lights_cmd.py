@@ -54,6 +54,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="each of those pixels is read as the mean of N × N image samples over "
                         "its lattice cell, so that the fits see most of the photo; 1 reads the "
                         "pixel alone (default: 5)")
+    p.add_argument("--no-jpeg-luma", action="store_true",
+                   help="read JPEG photos in colour for the fits, never by their luma alone "
+                        "(by default the luma is used when the capture's spheres show it equals "
+                        "their luminance; it decodes five times faster; lights.json "
+                        "photo_reading says which)")
     p.add_argument("--distant", action="store_true",
                    help="treat every light as distant (no position fit)")
     p.add_argument("--emitter", choices=("lambertian", "isotropic"), default="lambertian",
@@ -94,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
         "footprint": args.footprint, "near": not args.distant, "bounce": not args.no_bounce,
         "ambient": not args.no_ambient, "calibrate": not args.no_calibrate,
         "emitter": args.emitter, "one_ray_pixels": args.sphere_pixels,
-        "cell_samples": args.cell_samples,
+        "cell_samples": args.cell_samples, "jpeg_luma": not args.no_jpeg_luma,
     }
     if args.min_spheres is not None:
         overrides["min_spheres"] = args.min_spheres

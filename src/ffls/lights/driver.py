@@ -81,6 +81,7 @@ def estimate_photo_light(
     re_read : bool — a photo rejected because a large sphere's crescent of light was too
         thinly sampled is read once more on a denser lattice (``extra["re_read_pixels"]``).
     """
+    from ffls.imaging.luma import gather_luminance
     from ffls.imaging.windows import gather_radiance, load_radiance_windows
     from ffls.lights.glossy import sphere_kinds
 
@@ -101,16 +102,25 @@ def estimate_photo_light(
             metadata = linear.metadata
         else:
             rows, cols = pixel_union(pixels)
-            shape, r, _, rgb, clipped, _, metadata = gather_radiance(
-                path, rows, cols, capture.camera.response, reference_exposure)
+            got = None
+            if params.luma_clip_code is not None:
+                # The JPEG's luma alone (`ffls.imaging.luma`; the capture was checked for it).
+                got = gather_luminance(path, rows, cols, capture.camera.response,
+                                       reference_exposure, params.luma_clip_code)
+            if got is None:
+                shape, r, _, rgb, clipped, _, metadata = gather_radiance(
+                    path, rows, cols, capture.camera.response, reference_exposure)
+                lum = luminance(rgb)
+            else:
+                shape, r, _, lum, clipped, _, metadata = got
             if tuple(shape) != tuple(spheres.shape) or len(r) != len(rows):
                 return size_mismatch(name, shape, spheres)
             # The samples come back in `pixel_union`'s order: each sphere's in turn (no
             # full-size image is made: that costs a fifth of a 12-MP photo's decoding), and
             # each pixel's cell of samples together (`SpherePixels.reduce`).
             cuts = np.cumsum([len(sp) * sp.samples_per_pixel for sp in pixels])[:-1]
-            at_pixels = ([luminance(sp.reduce(v)).astype(np.float64)
-                          for sp, v in zip(pixels, np.split(rgb, cuts), strict=True)],
+            at_pixels = ([sp.reduce(v).astype(np.float64)
+                          for sp, v in zip(pixels, np.split(lum, cuts), strict=True)],
                          [sp.reduce(m, any_of=True) for sp, m in
                           zip(pixels, np.split(np.asarray(clipped, dtype=bool), cuts),
                               strict=True)])
@@ -592,6 +602,65 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
     return replace(params, near=False)
 
 
+# How many photos (evenly spread) are read both in colour and by their luma to decide whether
+# the luma may stand for the colour (`photo_reading`).
+LUMA_CHECK_PHOTOS = 6
+
+
+def photo_reading(capture, spheres: SpheresResult, params: LightsParams,
+                  sphere_photos: Sequence[Path], reference=None, use_cache: bool = True
+                  ) -> tuple[LightsParams, dict]:
+    """How the capture's photos are read for their fits: by their JPEG luma alone
+    (``params.luma_clip_code`` set) or in colour, and the record of why (``lights.json``
+    ``photo_reading``, `ffls.imaging.luma.LumaCheck.to_dict`).
+
+    The luma serves matte spheres only (a glossy sphere's highlight is read in colour, whole
+    discs), 8-bit colour JPEGs with one transfer for all channels, and only when
+    `ffls.imaging.luma.check_luma` finds it proportional to the luminance on
+    `LUMA_CHECK_PHOTOS` of them.  The check is cached with the spheres.
+    """
+    from ffls.files import write_json_atomic
+    from ffls.imaging.luma import JPEG_SUFFIXES, check_luma, not_usable
+    from ffls.lights.glossy import sphere_kinds
+
+    if params.luma_clip_code is not None:
+        return params, {"mode": "jpeg-luma", "luma_clip_code": params.luma_clip_code,
+                        "reason": "given"}
+    if not params.jpeg_luma:
+        return params, not_usable("switched off (--no-jpeg-luma)").to_dict()
+    if not sphere_photos or any(Path(p).suffix.lower() not in JPEG_SUFFIXES
+                                for p in sphere_photos):
+        return params, not_usable("the photos are not all JPEGs").to_dict()
+    if "glossy" in sphere_kinds(spheres, params):
+        return params, not_usable("glossy spheres are read in colour").to_dict()
+    n = len(sphere_photos)
+    pick = [Path(sphere_photos[i]) for i in
+            sorted(set(np.linspace(0, n - 1, min(n, LUMA_CHECK_PHOTOS)).round().astype(int)))]
+    cache_file = None
+    if use_cache:
+        key = hashlib.sha256(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|"
+                             f"{capture.camera.response}|{reference!r}|"
+                             f"{'|'.join(stamp_line(p.name, p) for p in pick)}".encode()
+                             ).hexdigest()[:24]
+        cache_file = capture.cache_dir / "lights" / f"reading-{key}.json"
+        record = read_cached(cache_file)
+        if record is not None:
+            clip = record.get("luma_clip_code")
+            usable = record.get("mode") == "jpeg-luma" and clip is not None
+            return (replace(params, luma_clip_code=float(clip)) if usable else params), record
+    rows, cols = pixel_union(fit_pixels(spheres, params))
+    try:
+        check = check_luma(pick, rows, cols, capture.camera.response, reference)
+    except (FflsError, OSError, ValueError) as exc:
+        check = not_usable(f"cannot read the photos to compare ({exc})")
+    record = _finite_or_none(check.to_dict())
+    if cache_file is not None:
+        write_json_atomic(cache_file, record)
+    if check.usable:
+        params = replace(params, luma_clip_code=float(check.clip_code))
+    return params, record
+
+
 def estimate_capture_lights(
     capture,
     spheres: SpheresResult | None = None,
@@ -635,6 +704,8 @@ def estimate_capture_lights(
     from ffls.imaging.linear import reference_exposure
 
     reference = reference_exposure(sphere_photos)
+    params, reading = photo_reading(capture, spheres, params, sphere_photos, reference,
+                                    use_cache)
     spheres_key = spheres.key()
     keys = [photo_cache_key(capture, p, q, spheres, params, reference, spheres_key)
             for p, q in zip(photos, sphere_photos, strict=True)]
@@ -689,5 +760,6 @@ def estimate_capture_lights(
         "bounce": float(s.bounce), "masked_pixels": len(s.excluded)})
         for s in spheres.spheres]
     extra = {"parameters": asdict(params), "calibration": _finite_or_none(spheres.calibration),
-             "candidates": _finite_or_none(spheres.candidates)}
+             "candidates": _finite_or_none(spheres.candidates),
+             "photo_reading": _finite_or_none(reading)}
     return LightsData(stage=spheres.stage, entries=entries, spheres=records, extra=extra)

@@ -167,6 +167,12 @@ class LightsParams:
         squared image samples over its lattice cell (1: the pixel alone), so that the fits
         see most of the photo's information at the cost of `one_ray_pixels` rays
         (`ffls.lights.spheres.sphere_pixels`).
+    jpeg_luma : bool — read the photos of matte spheres by their JPEG luma alone when the
+        capture allows it (`ffls.imaging.luma.check_luma`): five times faster to decode at
+        12 MP, the same luminance for neutral spheres under a white light.
+    luma_clip_code : float or None — set by `ffls.lights.driver.estimate_capture_lights`
+        when the luma reading is used: luma codes at or above it are saturated (None: the
+        photos are read in colour).
     """
 
     footprint: str = "box4"
@@ -207,6 +213,8 @@ class LightsParams:
     floor_kappa: bool = False
     kind: str = "matte"
     kinds: tuple[tuple[float, float, str], ...] | None = None
+    jpeg_luma: bool = True
+    luma_clip_code: float | None = None
 
     def key(self) -> str:
         """Digest of the parameters (with the code version) for cache keys."""
