@@ -27,7 +27,8 @@ sphere missed; tilt ≤ 0.2° with ≥ 3 spheres.  A row passes when all of its 
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/generalisation.py --out /tmp/ffls-gen``
 (renders are cached in ``--out``: the first run renders ~350 small photos, a few minutes on two
-cores; ``--only TEXT`` runs the rows whose name contains TEXT).
+cores; ``--only TEXT`` runs the rows whose name contains TEXT; ``--direct-only`` renders them
+without interreflections, a diagnostic of what the misses come from).
 """
 
 from __future__ import annotations
@@ -38,7 +39,7 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -263,8 +264,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="*", default=None, metavar="TEXT",
                     help="run only the rows whose name contains one of the TEXTs")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--direct-only", action="store_true",
+                    help="a diagnostic, not the grid: render the rows without interreflections "
+                         "(the light the sphere model lacks but for the floor's bounce)")
     args = ap.parse_args(argv)
     rows = [r for r in ROWS if not args.only or any(s in r.name for s in args.only)]
+    if args.direct_only:
+        rows = [replace(r, name=f"{r.name} (direct only)", direct_only=True) for r in rows]
     print(f"Generalisation: {len(rows)} stages, {args.photos} photos each, "
           f"{args.width}×{args.height} px, {args.spp} spp", file=sys.stderr)
     results = []
