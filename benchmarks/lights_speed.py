@@ -15,6 +15,7 @@ command; max / median angle between the estimated and the true ``direction_camer
 frame, so the stage frame's error does not enter), and the stage tilt.
 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/lights_speed.py --photos 500``
+(``--no-jpeg-luma`` reads the photos in colour, ``--no-small`` skips the 400 × 300 run)
 (renders are cached in ``--out``; about 1.5 MB per 12-MP photo).
 """
 
@@ -136,6 +137,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--sphere-pixels", type=int, default=1000,
                     help="ffls lights --sphere-pixels (the large spheres' pixel cap)")
+    ap.add_argument("--no-jpeg-luma", action="store_true",
+                    help="ffls lights --no-jpeg-luma: read the photos in colour")
+    ap.add_argument("--no-small", action="store_true", help="skip the 400 × 300 run")
     args = ap.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
     t = time.perf_counter()
@@ -146,15 +150,23 @@ def main(argv: list[str] | None = None) -> int:
     env = dict(os.environ)
     base1 = decode_baseline(big)
     cap = ["--sphere-pixels", str(args.sphere_pixels)]
+    if args.no_jpeg_luma:
+        cap.append("--no-jpeg-luma")
     run = ffls("-q", "--jobs", str(args.jobs), "lights", str(big), "--no-cache", *cap, env=env)
     base2 = decode_baseline(big)
     base = 0.5 * (base1 + base2)
-    run_small = ffls("-q", "--jobs", str(args.jobs), "lights", str(small), "--no-cache", *cap,
-                     env=env)
-    a_big, a_small = accuracy(big), accuracy(small)
-    print(f"\nffls lights --jobs {args.jobs} --sphere-pixels {args.sphere_pixels}, "
+    run_small = float("nan")
+    if not args.no_small:
+        run_small = ffls("-q", "--jobs", str(args.jobs), "lights", str(small), "--no-cache",
+                         *cap, env=env)
+    a_big = accuracy(big)
+    a_small = accuracy(small) if (small / "lights.json").is_file() else None
+    reading = json.loads((big / "lights.json").read_text()).get("photo_reading") or {}
+    print(f"\nffls lights --jobs {args.jobs} --sphere-pixels {args.sphere_pixels}"
+          f"{' --no-jpeg-luma' if args.no_jpeg_luma else ''}, "
           f"{args.photos} photos ({args.light} light), "
-          f"machine: {os.cpu_count()} cores (shared)")
+          f"machine: {os.cpu_count()} cores (shared); 12-MP photos read as "
+          f"{reading.get('mode', '?')}")
     print("| photos | size | decode baseline (s) | ffls lights (s) | ratio | accepted | "
           "max ° | median ° | tilt ° | spheres |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -162,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
           f"{run:.1f} | **{run / base:.2f}** | {a_big['accepted']}/{a_big['photos']} | "
           f"{a_big['max']:.3f} | {a_big['median']:.3f} | {a_big['tilt']:.3f} | "
           f"{a_big['spheres']} |")
+    if a_small is None:
+        return 0
     print(f"| {args.photos} | 400×300 JPEG q92 | – | {run_small:.1f} | – | "
           f"{a_small['accepted']}/{a_small['photos']} | {a_small['max']:.3f} | "
           f"{a_small['median']:.3f} | {a_small['tilt']:.3f} | {a_small['spheres']} |")

@@ -258,7 +258,9 @@ def radial_edges(
     u, v, r = (float(x) for x in circle)
     cu, cv = (u, v) if center_px is None else (float(center_px[0]), float(center_px[1]))
     if outline is None:
-        outline = _circle_outline((u, v, r), np.iinfo(np.int32).max)
+        n = max(48, int(8 * np.pi * r))
+        ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+        outline = np.stack([u + r * np.cos(ang), v + r * np.sin(ang)], axis=-1)
     dirs = outline - np.array([cu, cv])
     rad = np.linalg.norm(dirs, axis=1)
     dirs = dirs / np.maximum(rad, 1e-9)[:, None]
@@ -342,17 +344,14 @@ def refine_circle(image: NDArray, circle: Sequence[float],
     Each profile reaches a tenth of the radius about the circle, so a start 15 % off the disc
     (a Hough circle from a 1/8 decode: 212 px for 253) finds only part of the outline and
     gets there in several steps, not always monotonically (measured: 168, 227, 229, 197, 247,
-    252.5 px).  It iterates until the circle moves by less than `tol_px` on at most
-    `COARSE_PROFILES` profiles, takes the circle of the iteration that found the most edges
-    (the whole outline: 3396 of 6300 there, against 182–982 on the way), and fits it once
-    more on every profile (4 a pixel of circumference).  `fit_sphere` refines the outline
-    from there, so the coarse steps cost no accuracy: at 12 MP they are a third of the
-    detection's edge profiles.
+    252.5 px).  It iterates until the circle moves by less than `tol_px`, and returns the
+    fit of the profiles that found the most edges (the whole outline: 3396 of them there,
+    against 182–982 on the way).
     """
     cur = tuple(float(x) for x in circle)
     best: tuple[int, tuple[float, float, float]] | None = None
     for _ in range(iterations):
-        pts, _ = radial_edges(image, cur, outline=_circle_outline(cur, COARSE_PROFILES))
+        pts, _ = radial_edges(image, cur)
         if len(pts) < 12:
             break
         fitted = _fit_circle(pts)
@@ -364,27 +363,7 @@ def refine_circle(image: NDArray, circle: Sequence[float],
         cur = fitted
         if moved < tol_px:
             break
-    if best is None:
-        return None
-    pts, _ = radial_edges(image, best[1])
-    if len(pts) >= 12:
-        fitted = _fit_circle(pts)
-        if np.isfinite(fitted[2]) and fitted[2] > 1.0:
-            return fitted
-    return best[1]
-
-
-# Edge profiles per iteration of `refine_circle` on a large circle (a 250 px radius has 6300).
-COARSE_PROFILES = 1024
-
-
-def _circle_outline(circle: Sequence[float], most: int) -> FloatArray:
-    """Points of the circle (u, v, r) for `radial_edges`' profiles: 4 a pixel of circumference
-    (at least 48), at most `most`."""
-    u, v, r = (float(x) for x in circle)
-    n = min(max(48, int(8 * np.pi * r)), max(int(most), 48))
-    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
-    return np.stack([u + r * np.cos(ang), v + r * np.sin(ang)], axis=-1)
+    return None if best is None else best[1]
 
 
 # --------------------------------------------------------------------------------------------
