@@ -160,7 +160,7 @@ def main(argv: list[str] | None = None) -> int:
         run_small = ffls("-q", "--jobs", str(args.jobs), "lights", str(small), "--no-cache",
                          *cap, env=env)
     a_big = accuracy(big)
-    a_small = accuracy(small) if (small / "lights.json").is_file() else None
+    a_small = None if args.no_small else accuracy(small)
     reading = json.loads((big / "lights.json").read_text()).get("photo_reading") or {}
     print(f"\nffls lights --jobs {args.jobs} --sphere-pixels {args.sphere_pixels}"
           f"{' --no-jpeg-luma' if args.no_jpeg_luma else ''}, "
