@@ -157,7 +157,8 @@ class LightsParams:
     one_ray_pixels : int — at most this many pixels of a sphere large enough to be modelled
         one ray a pixel (`ffls.lights.spheres.sphere_pixels`, from 64 px radius): the fits' cost
         grows with it and their noise falls as its square root.  At 1000 a 12-MP shoot takes
-        2.9–3.5 times its decoding.  Read one pixel each (``cell_samples = 1``), the issue's
+        2.9–3.5 times its decoding read in colour, 1.8 times read by its JPEG luma
+        (`jpeg_luma`).  Read one pixel each (``cell_samples = 1``), the issue's
         upscaled 12-MP recipe gave median 0.209° at 1000 and 0.133° at 6000 for about five
         times the fits' cost; read as cell means, 0.093° at 1000 (`docs/benchmarks.md`,
         12 MP, stops 6 and 8).
