@@ -15,7 +15,8 @@ Run three ways against the file's directions, in the camera frame:
 * ``glossy`` — ``[spheres] kind = "glossy"``: the camera ray reflected at the highlight;
 * ``paper`` — the paper's recipe (eq. 2 by linear least squares, one ray per pixel), a baseline.
 
-Run: ``PYTHONPATH=src .venv/bin/python benchmarks/diligent.py`` (``--data`` another copy,
+Run: ``PYTHONPATH=src .venv/bin/python benchmarks/diligent.py`` (``--jpeg 92`` stores the photos as
+8-bit sRGB JPEG first, ``--no-jpeg-luma`` reads those in colour; ``--data`` another copy,
 ``--step 4`` a quarter of the photos).
 """
 
@@ -34,22 +35,35 @@ DEFAULT_DATA = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / 
 FOCAL = 1e5  # pixels: near-orthographic
 
 
-def build_capture(data: Path, folder: Path, kind: str = "matte", step: int = 1) -> list[int]:
-    """Write a capture folder of the ball's photos (every `step`-th); return their indices."""
+def build_capture(data: Path, folder: Path, kind: str = "matte", step: int = 1,
+                  jpeg: int | None = None) -> list[int]:
+    """Write a capture folder of the ball's photos (every `step`-th); return their indices.
+
+    `jpeg` stores each photo as 8-bit sRGB JPEG of that quality instead of the 16-bit linear
+    PNG (what a camera's JPEG of the same scene would hold, but its own tone curve)."""
+    import cv2
+
     names = (data / "filenames.txt").read_text().split()
     picked = list(range(0, len(names), step))
     (folder / "images").mkdir(parents=True, exist_ok=True)
     for i in picked:
-        shutil.copy(data / names[i], folder / "images" / names[i])
-    import cv2
+        if jpeg is None:
+            shutil.copy(data / names[i], folder / "images" / names[i])
+            continue
+        from ffls.display import linear_to_srgb
 
+        linear = cv2.imread(str(data / names[i]), cv2.IMREAD_UNCHANGED).astype(np.float32) / 65535
+        codes = np.round(np.clip(linear_to_srgb(linear), 0, 1) * 255).astype(np.uint8)
+        cv2.imwrite(str(folder / "images" / (Path(names[i]).stem + ".jpg")), codes,
+                    [cv2.IMWRITE_JPEG_QUALITY, int(jpeg)])  # BGR in, BGR out
     h, w = cv2.imread(str(data / names[0]), cv2.IMREAD_UNCHANGED).shape[:2]
     kind_line = "" if kind == "matte" else f'kind = "{kind}"\n'
+    response, glob = ("linear", "images/*.png") if jpeg is None else ("srgb", "images/*.jpg")
     (folder / "ffls.toml").write_text(
         f"[camera]\nfx = {FOCAL}\nfy = {FOCAL}\ncx = {(w - 1) / 2}\ncy = {(h - 1) / 2}\n"
-        'response = "linear"\n'
+        f'response = "{response}"\n'
         f"[spheres]\nradius = 1.0\n{kind_line}"
-        '[images]\nglob = "images/*.png"\n')
+        f'[images]\nglob = "{glob}"\n')
     return picked
 
 
@@ -59,15 +73,16 @@ def truth_camera(data: Path) -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def run(data: Path, kind: str, step: int = 1, jobs: int = 2, cell_samples: int | None = None
-        ) -> dict:
+def run(data: Path, kind: str, step: int = 1, jobs: int = 2, cell_samples: int | None = None,
+        jpeg: int | None = None, jpeg_luma: bool = True) -> dict:
     """Estimate the lights of the ball one way; errors (degrees) against the file."""
     from ffls.capture.manifest import load_capture
     from ffls.lights.driver import estimate_capture_lights, params_for_capture, prepare_spheres
 
     with tempfile.TemporaryDirectory(prefix="ffls-diligent-") as tmp:
         folder = Path(tmp)
-        picked = build_capture(data, folder, "glossy" if kind == "glossy" else "matte", step)
+        picked = build_capture(data, folder, "glossy" if kind == "glossy" else "matte", step,
+                               jpeg)
         cap = load_capture(folder)
         over = {}
         if kind == "paper":
@@ -75,6 +90,7 @@ def run(data: Path, kind: str, step: int = 1, jobs: int = 2, cell_samples: int |
                         ambient=False)
         if cell_samples is not None:
             over["cell_samples"] = cell_samples
+        over["jpeg_luma"] = jpeg_luma
         params = params_for_capture(cap, **over)
         t0 = time.perf_counter()
         spheres = prepare_spheres(cap, params, use_cache=False)
@@ -91,6 +107,7 @@ def run(data: Path, kind: str, step: int = 1, jobs: int = 2, cell_samples: int |
             "max": float(np.nanmax(err)) if ok.any() else float("nan"),
             "circle": [round(float(x), 2) for x in spheres.spheres[0].circle_px],
             "seconds": seconds,
+            "reading": (lights.extra.get("photo_reading") or {}).get("mode"),
             "reasons": sorted({e.reason for e in lights.entries if not e.ok})[:3]}
 
 
@@ -106,19 +123,25 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--kinds", nargs="*", default=["matte", "glossy", "paper"])
     ap.add_argument("--cell-samples", type=int, default=None,
                     help="LightsParams.cell_samples (default: ffls lights' own)")
+    ap.add_argument("--jpeg", type=int, default=None, metavar="Q",
+                    help="store the photos as 8-bit sRGB JPEG of quality Q (the luma reading's "
+                         "real-data check)")
+    ap.add_argument("--no-jpeg-luma", action="store_true",
+                    help="read JPEG photos in colour (ffls lights --no-jpeg-luma)")
     args = ap.parse_args(argv)
     if not (args.data / "light_directions.txt").is_file():
         print(f"{args.data}: DiLiGenT ball not found (see ../shared/data/README.md)",
               file=sys.stderr)
         return 2
     print("| sphere model | photos accepted | median | max | target | circle (u, v, r px) | "
-          "time |")
-    print("|---|---|---|---|---|---|---|")
+          "photos read | time |")
+    print("|---|---|---|---|---|---|---|---|")
     for kind in args.kinds:
-        r = run(args.data, kind, args.step, args.jobs, args.cell_samples)
+        r = run(args.data, kind, args.step, args.jobs, args.cell_samples, args.jpeg,
+                not args.no_jpeg_luma)
         print(f"| {kind} | {r['accepted']} / {r['photos']} | {r['median']:.2f}° | "
-              f"{r['max']:.2f}° | {TARGETS[kind]} | {r['circle']} | {r['seconds']:.0f} s |",
-              flush=True)
+              f"{r['max']:.2f}° | {TARGETS[kind]} | {r['circle']} | {r['reading']} | "
+              f"{r['seconds']:.0f} s |", flush=True)
         for reason in r["reasons"]:
             print(f"  rejected: {reason}", file=sys.stderr)
     return 0

@@ -173,3 +173,24 @@ def test_a_large_sphere_is_thinned_to_the_pixel_cap_and_read_where_it_is_fitted(
         assert set(zip(sp.rows.tolist(), sp.cols.tolist(), strict=True)) <= read
         counts[cap] = len(sp)
     assert counts[4000] > 2.5 * counts[1000]
+
+
+def test_refine_circle_finds_a_rim_that_darkens_all_round():
+    """Every light in front of the sphere (DiLiGenT): the rim darkens towards the edge all
+    round, and the profiles' first rule drops it; the circle is found under the relaxed rule,
+    as `fit_sphere` does (an 8-bit JPEG of DiLiGenT's ball found no sphere before)."""
+    from ffls.lights.spheres import refine_circle
+
+    h, w, ss = 160, 180, 8
+    u0, v0, r0 = 91.3, 77.6, 52.4
+    yy, xx = np.mgrid[0:h * ss, 0:w * ss]
+    x = (xx + 0.5) / ss - 0.5
+    y = (yy + 0.5) / ss - 0.5
+    rho2 = ((x - u0) ** 2 + (y - v0) ** 2) / r0 ** 2
+    # Lit from the camera: N·V = √(1 − ρ²), 0 at the outline; a dark cloth around.
+    fine = np.where(rho2 < 1.0, np.sqrt(np.clip(1.0 - rho2, 0.0, 1.0)), 0.01)
+    image = fine.reshape(h, ss, w, ss).mean(axis=(1, 3))
+    u, v, r = refine_circle(image, (u0 + 2.5, v0 - 2.0, r0 * 0.95))
+    assert abs(u - u0) < 0.1 and abs(v - v0) < 0.1
+    # The half-level point of a rim falling to zero lies inside the outline; within a pixel.
+    assert r0 - 1.0 < r < r0

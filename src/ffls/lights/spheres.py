@@ -350,8 +350,16 @@ def refine_circle(image: NDArray, circle: Sequence[float],
     """
     cur = tuple(float(x) for x in circle)
     best: tuple[int, tuple[float, float, float]] | None = None
+    # The profiles' rules, as `fit_sphere` relaxes them: a rim that darkens towards the edge
+    # all round (every light in front, as DiLiGenT's) or a few glossy profiles far brighter
+    # than the rest leave fewer than 12 edges under the first; the rule found at the start is
+    # kept, so that the iterations' edge counts compare.
+    rules = [(0.1, 0.3), (np.inf, 0.3), (np.inf, 0.02)]
+    for falloff, contrast in rules:
+        if len(radial_edges(image, cur, max_rim_falloff=falloff, min_contrast=contrast)[0]) >= 12:
+            break
     for _ in range(iterations):
-        pts, _ = radial_edges(image, cur)
+        pts, _ = radial_edges(image, cur, max_rim_falloff=falloff, min_contrast=contrast)
         if len(pts) < 12:
             break
         fitted = _fit_circle(pts)
