@@ -608,8 +608,8 @@ LUMA_CHECK_PHOTOS = 6
 
 
 def photo_reading(capture, spheres: SpheresResult, params: LightsParams,
-                  sphere_photos: Sequence[Path], reference=None, use_cache: bool = True
-                  ) -> tuple[LightsParams, dict]:
+                  sphere_photos: Sequence[Path], reference=None, use_cache: bool = True,
+                  spheres_key: str | None = None) -> tuple[LightsParams, dict]:
     """How the capture's photos are read for their fits: by their JPEG luma alone
     (``params.luma_clip_code`` set) or in colour, and the record of why (``lights.json``
     ``photo_reading``, `ffls.imaging.luma.LumaCheck.to_dict`).
@@ -617,7 +617,8 @@ def photo_reading(capture, spheres: SpheresResult, params: LightsParams,
     The luma serves matte spheres only (a glossy sphere's highlight is read in colour, whole
     discs), 8-bit colour JPEGs with one transfer for all channels, and only when
     `ffls.imaging.luma.check_luma` finds it proportional to the luminance on
-    `LUMA_CHECK_PHOTOS` of them.  The check is cached with the spheres.
+    `LUMA_CHECK_PHOTOS` of them.  The check is cached with the spheres (`spheres_key`:
+    ``spheres.key()`` computed once, as for `photo_cache_key`).
     """
     from ffls.files import write_json_atomic
     from ffls.imaging.luma import JPEG_SUFFIXES, check_luma, not_usable
@@ -638,7 +639,7 @@ def photo_reading(capture, spheres: SpheresResult, params: LightsParams,
             sorted(set(np.linspace(0, n - 1, min(n, LUMA_CHECK_PHOTOS)).round().astype(int)))]
     cache_file = None
     if use_cache:
-        key = hashlib.sha256(f"{LIGHTS_VERSION}|{params.key()}|{spheres.key()}|"
+        key = hashlib.sha256(f"{LIGHTS_VERSION}|{params.key()}|{spheres_key or spheres.key()}|"
                              f"{capture.camera.response}|{reference!r}|"
                              f"{'|'.join(stamp_line(p.name, p) for p in pick)}".encode()
                              ).hexdigest()[:24]
@@ -704,9 +705,9 @@ def estimate_capture_lights(
     from ffls.imaging.linear import reference_exposure
 
     reference = reference_exposure(sphere_photos)
-    params, reading = photo_reading(capture, spheres, params, sphere_photos, reference,
-                                    use_cache)
     spheres_key = spheres.key()
+    params, reading = photo_reading(capture, spheres, params, sphere_photos, reference,
+                                    use_cache, spheres_key)
     keys = [photo_cache_key(capture, p, q, spheres, params, reference, spheres_key)
             for p, q in zip(photos, sphere_photos, strict=True)]
     if use_cache:
