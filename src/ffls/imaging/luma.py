@@ -115,17 +115,24 @@ def decode_luma(path: str | os.PathLike[str]) -> tuple[NDArray[np.uint8], dict[s
     return luma, meta
 
 
-def linear_luma(codes: NDArray[np.uint8], response: str) -> NDArray[np.float32]:
-    """Luma codes → linear values (fraction of full scale) by the capture's transfer, which
-    must be the same for every channel (``"srgb"``, ``"auto"`` — sRGB for 8-bit — or
-    ``"linear"``)."""
-    from ffls.imaging.linear import _SRGB8
+def linearize_luma(codes: NDArray[np.uint8], path: str | os.PathLike[str], metadata: dict,
+                   response: str, reference_exposure: Exposure | None = None,
+                   clip_code: float = 256.0
+                   ) -> tuple[NDArray[np.float32], NDArray[np.bool_], float]:
+    """Luma codes (N,) of a photo → (linear values (N,), saturated (N,), exposure scale) by
+    `ffls.imaging.linear.linearize`, the colour reading's own transfer and exposure rule; the
+    transfer must be one for all channels (``"srgb"``, ``"auto"``, ``"linear"``).  A code at or
+    above `clip_code` is saturated."""
+    from ffls.imaging.decoded import DecodedImage
+    from ffls.imaging.linear import linearize
 
-    if response in ("srgb", "auto"):
-        return _SRGB8[codes]
-    if response == "linear":
-        return codes.astype(np.float32) / np.float32(255.0)
-    raise ValueError(f"the luma reading needs one transfer for all channels, not {response!r}")
+    if response not in ("srgb", "auto", "linear"):
+        raise ValueError(f"the luma reading needs one transfer for all channels, not {response!r}")
+    codes = np.asarray(codes, dtype=np.uint8).reshape(1, -1, 1)
+    decoded = DecodedImage(codes, Path(path), linear=False, white_level=255.0,
+                           metadata=metadata, saturated=codes[..., 0] >= clip_code)
+    lin = linearize(decoded, response, reference_exposure)
+    return lin.radiance[0, :, 0], lin.saturated[0], lin.exposure_scale
 
 
 def gather_luminance(
@@ -153,14 +160,9 @@ def gather_luminance(
     c = np.asarray(cols, dtype=np.intp).ravel()
     ok = (r >= 0) & (r < h) & (c >= 0) & (c < w)
     r, c = r[ok], c[ok]
-    codes = luma[r, c]
-    lum = linear_luma(codes, response)
-    scale = 1.0
-    if reference_exposure is not None:
-        scale = Exposure.from_metadata(meta).relative_to(reference_exposure)
-        if scale != 1.0:
-            lum = lum / np.float32(scale)
-    return (h, w), r, c, lum.astype(np.float32, copy=False), codes >= clip_code, scale, meta
+    lum, saturated, scale = linearize_luma(luma[r, c], path, meta, response,
+                                           reference_exposure, clip_code)
+    return (h, w), r, c, lum, saturated, scale, meta
 
 
 @dataclass(frozen=True)
@@ -244,7 +246,7 @@ def check_luma(
         y = luma[r, c].astype(np.float64)
         codes = _colour_codes(rgb * np.float32(scale), response)  # (N, 3) R′G′B′, 0–255
         lum_colour = luminance(rgb).astype(np.float64)
-        lum_luma = linear_luma(luma[r, c], response).astype(np.float64) / scale
+        lum_luma = linearize_luma(luma[r, c], p, {}, response)[0].astype(np.float64) / scale
         bright = (y >= MIN_CHECK_CODE) & ~sat
         rho_all.append(np.stack([y[bright], codes[bright].max(axis=1) / y[bright]]))
         clipped_luma.append(y[sat])
