@@ -43,7 +43,10 @@ def test_planar_sum_equals_float64_einsum(dtype, tol, k):
     assert out.shape == (k, 23, 29, 3) and out.dtype == np.float32
     assert np.max(np.abs(out - ref)) < tol * np.max(np.abs(ref))
     single = rl.relight_field(f, w[0])
-    assert single.shape == (23, 29, 3) and np.allclose(single, out[0], rtol=1e-6, atol=1e-6)
+    # One relighting takes the matrix–vector kernel, several the matrix–matrix one: float32
+    # sums in another order, equal to the rounding of the terms (not of a sum that cancels).
+    assert single.shape == (23, 29, 3)
+    assert np.max(np.abs(single - out[0])) < 1e-6 * np.max(np.abs(ref))
 
 
 @pytest.mark.parametrize("compiled", [True, False])
