@@ -28,7 +28,9 @@ sphere missed; tilt ≤ 0.2° with ≥ 3 spheres.  A row passes when all of its 
 Run: ``PYTHONPATH=src .venv/bin/python benchmarks/generalisation.py --out /tmp/ffls-gen``
 (renders are cached in ``--out``: the first run renders ~350 small photos, a few minutes on two
 cores; ``--only TEXT`` runs the rows whose name contains TEXT; ``--direct-only`` renders them
-without interreflections, a diagnostic of what the misses come from).
+without interreflections, a diagnostic of what the misses come from; ``--depths`` prints each
+sphere's depth error from its silhouette and after the shading calibration, a diagnostic of the
+stage tilt).
 """
 
 from __future__ import annotations
@@ -110,7 +112,11 @@ def render(row: Row, args: argparse.Namespace) -> Path:
     from ffls.synth import SynthConfig, render_capture
     from ffls.synth.stage import make_stage
 
-    folder = args.out / f"{slug(row.name)}-{args.width}x{args.height}-{args.spp}-{args.photos}"
+    # The light's kind joins the name: slugs are cut at 60 characters, and a long row's name
+    # with " (direct only)" would otherwise share the folder of the row with interreflections.
+    direct = "-direct" if row.direct_only and "direct" not in slug(row.name) else ""
+    folder = (args.out / f"{slug(row.name)}{direct}-{args.width}x{args.height}-{args.spp}"
+              f"-{args.photos}")
     cfg = SynthConfig(light=row.light, layout=row.layout, count=args.photos, distance=2.0,
                       lamp=row.lamp, width=args.width, height=args.height, spp=args.spp,
                       seed=args.seed, direct_only=row.direct_only, encoding=row.encoding,
@@ -200,10 +206,39 @@ def score(row: Row, folder: Path, jobs: int) -> dict[str, Any]:
     ratios = np.array(ratios)
     r.update(errors=np.array(errs), tilt=tilt, rejected=rejected,
              rejected_shadowed=rejected_shadowed, kept=kept, kept_kinds=kinds, missed=missed,
-             spheres_found=len(lights.get("spheres", [])),
+             spheres_found=len(lights.get("spheres", [])), depths=depth_errors(lights, truth),
              candidates=len(lights.get("candidates", []) or []),
              spread=float(ratios.std() / ratios.mean()) if len(ratios) > 1 else None)
     return r
+
+
+def depth_errors(lights: dict, truth: dict) -> list[tuple[float, float | None, float]]:
+    """Per estimated sphere: (image radius px, silhouette depth error mm, calibrated depth
+    error mm), depths as distances from the camera against the nearest true sphere's.
+
+    A diagnostic of the stage tilt: on issue stage A (camera 28° up, a front and a back pair of
+    spheres 0.45 m apart) the plane tilts by ~0.06° for each millimetre by which the front
+    pair's depth errors differ from the back pair's."""
+    true_c = np.array([t["center_camera"] for t in truth["spheres"]], dtype=float)
+    out = []
+    for s in lights.get("spheres", []):
+        c = np.asarray(s["center"], dtype=float)
+        z_true = float(np.linalg.norm(true_c[np.argmin(np.linalg.norm(true_c - c, axis=1))]))
+        sil = s.get("silhouette_center")
+        dz_sil = None if sil is None else 1e3 * (float(np.linalg.norm(sil)) - z_true)
+        out.append((float(s["circle_px"][2]), dz_sil, 1e3 * (float(np.linalg.norm(c)) - z_true)))
+    return out
+
+
+def print_depths(results: list[dict[str, Any]]) -> None:
+    print("\nDepth errors of the sphere centres (mm, + = too far): silhouette (eq. 1) → "
+          "calibrated (shading)")
+    for r in results:
+        if not r.get("depths"):
+            continue
+        cells = [f"{rad:.1f} px: " + ("—" if sil is None else f"{sil:+.1f}") + f" → {cal:+.1f}"
+                 for rad, sil, cal in r["depths"]]
+        print(f"  {r['row'].name[:60]:<60}  " + " | ".join(cells))
 
 
 def verdict(r: dict[str, Any]) -> tuple[bool, list[str]]:
@@ -264,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--only", nargs="*", default=None, metavar="TEXT",
                     help="run only the rows whose name contains one of the TEXTs")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--depths", action="store_true",
+                    help="also print each sphere's depth error, silhouette and calibrated (a "
+                         "diagnostic of the stage tilt)")
     ap.add_argument("--direct-only", action="store_true",
                     help="a diagnostic, not the grid: render the rows without interreflections "
                          "(the light the sphere model lacks but for the floor's bounce)")
@@ -283,6 +321,8 @@ def main(argv: list[str] | None = None) -> int:
           "(in parentheses: < 3 spheres, not a target); rej = rejected photos; decoys = decoys "
           "kept as spheres; missed = real spheres not found")
     print_table(results)
+    if args.depths:
+        print_depths(results)
     notes = []
     for r in results:
         if r.get("kept_kinds"):
