@@ -3,8 +3,10 @@
 Lambertian spheres on a floor seen through a pinhole (optionally with lens distortion), lit by a
 directional light, a point light or a small square area light, rendered with supersampled box
 pixel footprints (`ss`² rays per pixel over the spheres), hard shadows between all spheres
-(including a grey "object" sphere), and an optional floor bounce (uniform floor radiance, the
-(1 − N·up)/2 view factor).  Everything is known exactly: the truth to test against.
+(including a grey "object" sphere), and, unless ``bounce`` is off, the floor bounce (uniform floor
+radiance, the (1 − N·up)/2 view factor) and, with ``sphere_bounce``, the light the spheres throw
+on each other (first order, `_sphere_bounce`).  Everything is known exactly: the truth to test
+against.
 
 This is a test fixture, not library code; `ffls.synth` (Mitsuba) is the full virtual stage.
 """
@@ -35,7 +37,7 @@ class Scene:
     albedo: float = 0.8
     floor_albedo: float = 0.0
     # False: direct lighting only, as a renderer without interreflections — the floor is lit
-    # and seen, but sends nothing to the spheres.
+    # and seen, but sends nothing to the spheres, nor do the spheres to each other.
     bounce: bool = True
     # Extra occluders (stage frame centre, radius, albedo): "objects" casting shadows, or decoys
     # (round parts of an object); the albedo is a number (grey) or an RGB triple (colour).
@@ -46,6 +48,11 @@ class Scene:
     specular: float = 0.0
     shininess: float = 400.0
     glossy: tuple = ()
+    # The glossy spheres' diffuse albedo (None: `albedo`); RTI's black glossy spheres: ~0.05.
+    glossy_albedo: float | None = None
+    # With `bounce`: the light the spheres throw on each other (False: the floor's alone; the
+    # fits model it only within `ffls.lights.bounce.NEIGHBOUR_REACH` radii).
+    sphere_bounce: bool = False
 
     @property
     def K(self) -> np.ndarray:
@@ -143,6 +150,9 @@ def render(scene: Scene, light: dict, ss: int = 6, ambient: float = 0.0) -> np.n
     centers = list(scene.centers_stage)
     radii = [scene.radius] * len(centers)
     albedos = [np.full(3, scene.albedo)] * len(centers)
+    if scene.specular > 0 and scene.glossy_albedo is not None:
+        albedos = [np.full(3, scene.glossy_albedo) if k in (scene.glossy or (0, 1, 2, 3))
+                   else a for k, a in enumerate(albedos)]
     for c, r, a in scene.occluders:
         centers.append(np.asarray(c, float))
         radii.append(r)
@@ -237,8 +247,75 @@ def _shade(origins, dirs, centers, radii, albedos, floor_z, light, scene, ambien
         floor_radiance = scene.floor_albedo / np.pi * centre_irr
         bounce = np.pi * floor_radiance * (1.0 - N[:, 2]) / 2.0
         rad = rad + np.where(on_sphere[:, None], rho / np.pi * bounce[:, None], 0.0)
+    if scene.bounce and scene.sphere_bounce:
+        # The light the spheres throw on each other (first order).
+        for i in np.unique(idx[sel]):
+            on_i = sel[idx[sel] == i]
+            rad[on_i] += albedos[i] / np.pi * _sphere_bounce(N[on_i], i, centers, radii,
+                                                             albedos, light)
     rad = rad + ambient
     return np.where((on_sphere | on_floor)[:, None], rad, ambient)
+
+
+def _sphere_bounce(normals, i, centers, radii, albedos, light, n_theta=24, n_phi=48, n_q=16):
+    """(n, 3) irradiance the other spheres, lit directly by `light` (their own shadows left
+    out), give points of sphere `i` with these unit normals (stage frame).
+
+    Tabulated over a latitude–longitude grid of sphere i's normals and interpolated; each
+    table node integrates the other spheres' radiance ρ/π E(Q) over a latitude–longitude grid
+    of their surfaces with the form-factor kernel cos θ_P cos θ_Q / r² (no visibility test
+    beyond the cosines: two spheres apart see each other whole).  A quadrature of its own, not
+    `ffls.lights.bounce`'s, so that the tests compare two computations of the same physics.
+    """
+    th = (np.arange(n_theta) + 0.5) * np.pi / n_theta
+    ph = np.arange(n_phi) * 2 * np.pi / n_phi
+    T, Ph = np.meshgrid(th, ph, indexing="ij")
+    Ng = np.stack([np.sin(T) * np.cos(Ph), np.sin(T) * np.sin(Ph), np.cos(T)], -1).reshape(-1, 3)
+    Pg = centers[i] + radii[i] * Ng
+    qt = (np.arange(n_q) + 0.5) * np.pi / n_q
+    qp = (np.arange(2 * n_q) + 0.5) * np.pi / n_q
+    QT, QP = np.meshgrid(qt, qp, indexing="ij")
+    Nq = np.stack([np.sin(QT) * np.cos(QP), np.sin(QT) * np.sin(QP), np.cos(QT)],
+                  -1).reshape(-1, 3)
+    dA_unit = (np.sin(QT) * (np.pi / n_q) ** 2).ravel()
+    pts, weights, distant = light_samples(light)
+    table = np.zeros((len(Pg), 3))
+    for j, (c, r) in enumerate(zip(centers, radii, strict=True)):
+        if j == i or np.linalg.norm(c - centers[i]) > 30 * r:
+            continue
+        Q = c + r * Nq
+        direct = np.zeros(len(Q))
+        for q, wgt in zip(pts, weights, strict=True):
+            if distant:
+                direct += wgt * np.maximum(0.0, Nq @ (q / np.linalg.norm(q)))
+            else:
+                v = q - Q
+                dist = np.linalg.norm(v, axis=1)
+                fall = wgt / dist**2
+                if light["type"] == "area":
+                    normal = -np.asarray(light["position"], float)
+                    normal /= np.linalg.norm(normal)
+                    fall = fall * np.maximum(0.0, -(v / dist[:, None]) @ normal)
+                direct += fall * np.maximum(0.0, np.einsum("ij,ij->i", Nq, v) / dist)
+        radiance = direct / np.pi                                   # per unit albedo
+        # v = Q − P through (G, 3) × (3, Q) products: |v|², N_P·v and −N_Q·v.
+        d2 = (Pg * Pg).sum(1)[:, None] - 2.0 * Pg @ Q.T + (Q * Q).sum(1)[None]
+        cos_p = np.maximum(0.0, Ng @ Q.T - (Ng * Pg).sum(1)[:, None])
+        cos_q = np.maximum(0.0, Pg @ Nq.T - (Nq * Q).sum(1)[None])
+        e = (cos_p * cos_q / (d2 * d2)) @ (radiance * dA_unit * r * r)  # (G,)
+        table += e[:, None] * albedos[j][None]
+    table = table.reshape(n_theta, n_phi, 3)
+    # Bilinear lookup in (θ, φ), periodic in φ.
+    n = np.asarray(normals, float)
+    t = np.arccos(np.clip(n[:, 2], -1, 1)) / (np.pi / n_theta) - 0.5
+    f = (np.arctan2(n[:, 1], n[:, 0]) % (2 * np.pi)) / (2 * np.pi / n_phi)
+    t0 = np.clip(np.floor(t).astype(int), 0, n_theta - 2)
+    at = np.clip(t - t0, 0.0, 1.0)[:, None]
+    f0 = np.floor(f).astype(int) % n_phi
+    af = (f - np.floor(f))[:, None]
+    f1 = (f0 + 1) % n_phi
+    return ((1 - at) * ((1 - af) * table[t0, f0] + af * table[t0, f1])
+            + at * ((1 - af) * table[t0 + 1, f0] + af * table[t0 + 1, f1]))
 
 
 def write_capture(folder: Path, scene: Scene, lights: list[dict], encoding: str = "exr",

@@ -7,13 +7,14 @@ carry exact truth; one slow test runs the Mitsuba virtual stage (`ffls.synth`).
 
 import json
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
 from ffls.capture.manifest import load_capture
 from ffls.cli.main import main
-from ffls.conventions import angle_between_deg, direction_from_angles, rays_to_pixels
+from ffls.conventions import angle_between_deg, direction_from_angles, normalize, rays_to_pixels
 from ffls.lights.driver import (
     estimate_capture_lights,
     estimate_photo_light,
@@ -21,7 +22,13 @@ from ffls.lights.driver import (
     prepare_spheres,
 )
 from ffls.lights.lightsfile import read_lights
-from ffls.lights.model import LightsParams, estimate_light, triangulate
+from ffls.lights.model import (
+    JointFit,
+    LightsParams,
+    distance_plausible,
+    estimate_light,
+    triangulate,
+)
 from ffls.lights.spheres import Sphere, SpheresResult, footprint_from_name
 from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
@@ -123,6 +130,57 @@ def test_near_point_light_position():
     X = np.array([0.2, 0.3, 0.9])
     assert np.allclose(triangulate(C, X - C), X)
     assert triangulate(C, np.tile([0.0, 0.0, 1.0], (4, 1))) is None
+
+
+def test_two_sphere_light_checked_against_the_capture_distance():
+    """Two spheres' rays always nearly meet, so a photo resting on two cannot vouch for its
+    light's distance: one sphere lit from a nearer point (as a shadowed one reads) puts the
+    light at 0.45 m in a capture whose lights are at 1 m.  Held at the capture's distance the
+    two disagree and the photo is rejected; without the capture's distance it is accepted at
+    the wrong place (what the check is for)."""
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    d = direction_from_angles(40, 30)
+    far = 1.0 * d
+    c0 = sc.centers_stage[0]
+    near = c0 + 0.45 * normalize(far - c0)  # on sphere 0's ray, 0.45 m from it
+    img_far = render(sc, {"type": "point", "position": far, "intensity": 2.0}, ss=4)
+    img_near = render(sc, {"type": "point", "position": near,
+                           "intensity": 2.0 * np.sum((near - sc.centers_stage[1]) ** 2)}, ss=4)
+    v, u = np.mgrid[:sc.height, :sc.width]
+
+    def disc(k: int) -> np.ndarray:
+        c = spheres.spheres[k].center
+        cu, cv = rays_to_pixels(c[None], sc.K)[0]
+        r = sc.f * sc.radius / np.linalg.norm(c) + 2
+        return (u - cu) ** 2 + (v - cv) ** 2 <= r**2
+
+    img = np.zeros_like(img_far)
+    for k, src in ((0, img_far), (1, img_near)):
+        img[disc(k)] = src[disc(k)]
+    sat = np.zeros(img.shape[:2], bool)
+    base = LightsParams(calibrate=False)
+    fooled = estimate_light(img, sat, spheres, pixels, base)
+    assert fooled.ok and fooled.extra["spheres_used"] == 2
+    assert fooled.extra["distance"] < 0.7  # the two rays meet near sphere 0
+    checked = estimate_light(img, sat, spheres, pixels,
+                             replace(base, capture_inverse_distance=(1.0, 0.05)))
+    assert not checked.ok
+    assert "this capture's lights" in checked.reason
+    # A photo whose two spheres see the light where the capture's lights are is kept.
+    both = img_far.copy()
+    for k in (2, 3):
+        both[disc(k)] = 0.0
+    kept = estimate_light(both, sat, spheres, pixels,
+                          replace(base, capture_inverse_distance=(1.0, 0.05)))
+    assert kept.ok and kept.extra["spheres_used"] == 2
+    assert angle_between_deg(kept.direction, far) < 0.3
+    assert kept.extra["distance"] == pytest.approx(1.0, rel=0.1)
+    assert distance_plausible(JointFit(d, 1.0, 0.01, np.ones(2), np.zeros(2), np.zeros(2)),
+                              1.05, 0.02, 4.0)
+    assert not distance_plausible(JointFit(d, 1.0, 0.01, np.ones(2), np.zeros(2),
+                                           np.zeros(2)), 1.2, 0.02, 4.0)
 
 
 def _shadowing(sc, light, spheres_to_hide, radius=0.032, gap=0.085):

@@ -1,10 +1,19 @@
-"""The floor bounce's shape on a sphere (see `ffls.lights.model`): the view factor of the lit
-floor from each pixel's footprint, less the sphere's own shadow (first order), and the light
-the sphere itself throws on the floor around its foot and gets back (second order)."""
+"""The light a sphere gets from its surroundings besides the lamp (see `ffls.lights.model`).
+
+* The floor bounce's shape: the view factor of the lit floor from each pixel's footprint, less
+  the sphere's own shadow (first order), and the light the sphere itself throws on the floor
+  around its foot and gets back (second order).
+* Neighbouring spheres, when two stand close together: the light each throws on the other's
+  facing side (`neighbour_bounce_factor`) and the shadow each casts on the other under a low
+  light from that side (`neighbour_shadow`); spheres more than `NEIGHBOUR_REACH` radii apart
+  are left out.
+"""
 
 from __future__ import annotations
 
 import functools
+import hashlib
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -267,3 +276,194 @@ class BounceShapes:
         G = second_bounce_factor(sp, up, L)
         self._second.append((sp, L, G))
         return G
+
+
+# The fits model the light of a neighbour closer than this many of its radii (`neighbours_of`):
+# there it reaches a few per cent of the facing rim's light ((2/3)(R/d)² ρ, the far-field form
+# factor: 2 % at 5 R).  Farther, the first-order model errs by as much as it corrects: at 10
+# radii (the default virtual stage's spheres stand 8.3 apart) the generalisation grid's medians
+# rose in 12 rows and the bright floor's max went from 0.48° to 0.57° (docs/benchmarks.md,
+# stop 10).  Most stages have no sphere so near, and pay nothing.
+NEIGHBOUR_REACH = 5.0
+NEIGHBOUR_SAMPLES = 400
+
+
+def neighbours_of(centers: NDArray, radii: NDArray, k: int, reach: float = NEIGHBOUR_REACH,
+                  senders: NDArray | None = None) -> list[tuple[FloatArray, float]]:
+    """The spheres close enough to sphere `k` to light it: (centre (3,), radius) of every other
+    sphere whose centre is within `reach` of its radii of sphere k's (camera frame), among
+    `senders` ((K,) bool, default all: the matte ones — a glossy sphere, black or chrome, sends
+    next to no diffuse light)."""
+    c = np.asarray(centers, dtype=np.float64)
+    r = np.asarray(radii, dtype=np.float64)
+    send = np.ones(len(c), bool) if senders is None else np.asarray(senders, bool)
+    return [(c[j], float(r[j])) for j in range(len(c))
+            if j != k and send[j] and np.linalg.norm(c[j] - c[k]) < reach * r[j]]
+
+
+def neighbour_bounce_factor(
+    points: NDArray,
+    normals: NDArray,
+    center: NDArray,
+    radius: float,
+    lights: NDArray,
+    n_samples: int = NEIGHBOUR_SAMPLES,
+) -> FloatArray:
+    """(J, M) the light another diffuse sphere, lit by each of J lights, throws on M surface
+    points of this one, per unit albedo of the other sphere and per unit direct irradiance.
+
+    A neighbour B of albedo ρ under a light from l has radiance (ρ/π) E max(0, N_Q · l) at
+    its point Q; the irradiance it gives a point P of normal N is the integral over B's
+    surface of that radiance times the form-factor kernel cos θ_P cos θ_Q / |Q − P|² dA
+    (Sillion & Puech 1994), which, both spheres convex and apart, needs no other visibility
+    test than the two cosines.  Relative to the direct term E max(0, N·l), the factor here is
+
+        G(P) = (1/π) Σ_Q max(0, N·ω) max(0, −N_Q·ω) max(0, N_Q·l) / |Q − P|² ΔA,
+
+    ω = (Q − P)/|Q − P|, over `n_samples` equal-area points Q of B (Fibonacci), ΔA = 4πR²/n.
+    Two 3.5 cm spheres of albedo 0.8, 6.5 cm apart (issue stage A's front pair), light each
+    other's facing rims by up to 7 % of their direct light; left out, it stood in the shading
+    calibration's residuals as a bright crescent on those sides.
+
+    Parameters
+    ----------
+    points, normals : (M, 3) — this sphere's surface points and unit normals, camera frame.
+    center : (3,), radius : float — the neighbour, camera frame, capture units.
+    lights : (J, 3) unit — directions towards each light (a near light's from this sphere).
+    """
+    kernel = _neighbour_kernel(points, normals, center, radius, n_samples)   # (M, Q)
+    nq = _fibonacci_sphere(n_samples).astype(np.float32)
+    lit = np.maximum(nq @ np.asarray(lights, dtype=np.float32).T, 0.0)    # (Q, J)
+    return (kernel @ lit).T.astype(np.float64)
+
+
+# The kernels of the last few sphere pairs: the photos of a capture share their geometry, so each
+# photo's neighbour light is one (M, Q) × (Q,) product (`neighbour_bounce_factor`).
+_KERNELS: dict[bytes, NDArray[np.float32]] = {}
+_KERNELS_KEPT = 32
+
+
+def _neighbour_kernel(points: NDArray, normals: NDArray, center: NDArray, radius: float,
+                      n_samples: int) -> NDArray[np.float32]:
+    """(M, Q) cos θ_P cos θ_Q / |Q − P|² ΔA/π between M surface points and the neighbour's
+    `n_samples` Fibonacci points (`neighbour_bounce_factor`), remembered for the pair."""
+    P = np.ascontiguousarray(points, dtype=np.float64)
+    N = np.ascontiguousarray(normals, dtype=np.float64)
+    c = np.ascontiguousarray(center, dtype=np.float64)
+    key = hashlib.blake2b(P.tobytes() + N.tobytes() + c.tobytes()
+                          + np.array([radius, n_samples], np.float64).tobytes(),
+                          digest_size=16).digest()
+    hit = _KERNELS.get(key)
+    if hit is not None:
+        return hit
+    # As `_floor_kernel`: (M, 3) × (3, Q) products about the points' own centre, in single
+    # precision (the term is a few per cent of the light).
+    o = P.mean(axis=0)
+    p = (P - o).astype(np.float32)
+    n = N.astype(np.float32)
+    nq = _fibonacci_sphere(n_samples).astype(np.float32)                   # (Q, 3)
+    q = (c - o).astype(np.float32) + np.float32(radius) * nq
+    d2 = p @ (-2.0 * q.T)
+    d2 += (p * p).sum(axis=1)[:, None]
+    d2 += (q * q).sum(axis=1)[None, :]
+    np.maximum(d2, 1e-18, out=d2)
+    kernel = n @ q.T                                                      # N·v, v = Q − P
+    kernel -= (n * p).sum(axis=1)[:, None]
+    np.maximum(kernel, 0.0, out=kernel)
+    cos_q = p @ nq.T                                                      # −N_Q·v
+    cos_q -= (nq * q).sum(axis=1)[None, :]
+    np.maximum(cos_q, 0.0, out=cos_q)
+    kernel *= cos_q
+    kernel /= d2 * d2                                  # cos θ_P cos θ_Q / |v|² (|v|² twice)
+    kernel *= np.float32(4.0 * radius**2 / n_samples)  # ΔA / π
+    if len(_KERNELS) >= _KERNELS_KEPT:
+        _KERNELS.clear()
+    _KERNELS[key] = kernel
+    return kernel
+
+
+def neighbour_light_shapes(
+    pixels: Sequence[SpherePixels | None],
+    centers: NDArray,
+    radii: NDArray,
+    origin: NDArray,
+    direction: NDArray,
+    inverse_distance: float,
+    albedo: float,
+    reach: float = NEIGHBOUR_REACH,
+    senders: NDArray | None = None,
+) -> tuple[list[FloatArray | None], list[NDArray[np.bool_] | None]]:
+    """Per sphere, what its neighbours do to its pixels under one light (None for both: no
+    neighbour within `reach`, as on most stages).
+
+    Returns
+    -------
+    light : per sphere (Mₖ,) float — the light the neighbours send each pixel, per unit of
+        the sphere's own direct scale: the shape `ffls.lights.model.fit_joint` adds to its
+        model (``neighbour_light``); the neighbours' albedo is `albedo`
+        (``LightsParams.sphere_albedo``).
+    shadowed : per sphere (Mₖ,) bool — pixels a neighbour hides from the light
+        (`neighbour_shadow`), which the fit leaves out.
+
+    The light is seen from each sphere as in the near-light model, towards d + w (O − Cₖ);
+    `pixels` may hold None for a sphere not fitted (it gets None); `senders` as in
+    `neighbours_of`.
+    """
+    C = np.asarray(centers, dtype=np.float64)
+    r = np.asarray(radii, dtype=np.float64)
+    d = np.asarray(direction, dtype=np.float64)
+    light: list[FloatArray | None] = []
+    shadowed: list[NDArray[np.bool_] | None] = []
+    for k, sp in enumerate(pixels):
+        near_by = [] if sp is None else neighbours_of(C, r, k, reach, senders)
+        if not near_by:
+            light.append(None)
+            shadowed.append(None)
+            continue
+        towards = normalize(d + inverse_distance * (np.asarray(origin, float) - C[k]))[None]
+        n = normalize(sp.mean_normals)
+        points = C[k] + r[k] * n
+        h = np.zeros(len(n))
+        for c_b, r_b in near_by:
+            h += neighbour_bounce_factor(points, n, c_b, r_b, towards)[0]
+        light.append(albedo * h)
+        shadowed.append(neighbour_shadow(points, towards, near_by)[0])
+    return light, shadowed
+
+
+# A neighbour's shadow is widened by this angle (degrees) about the light's direction: the
+# light's own size (the paper's 10 cm light at 2 m: 1.4°) and the error of the direction the
+# shadow is cast from.
+SHADOW_MARGIN_DEG = 3.0
+
+
+def neighbour_shadow(
+    points: NDArray,
+    lights: NDArray,
+    neighbours: list[tuple[FloatArray, float]],
+    margin_deg: float = SHADOW_MARGIN_DEG,
+) -> NDArray[np.bool_]:
+    """(J, M) whether a neighbouring sphere stands between each of M surface points and each of
+    J lights (its shadow, widened by `margin_deg` for the penumbra): the ray P + t l, t > 0,
+    passes within R_B + t tan(margin) of a neighbour's centre.
+
+    Two spheres side by side shadow each other's facing sides under a low light from that side:
+    a band of the lit side goes dark, which the model would read as a shifted sphere (issue
+    stage A's front pair).  Those pixels are left out of the fits rather than modelled, as the
+    penumbra of an area light is not known.
+
+    Parameters
+    ----------
+    points : (M, 3) — surface points, camera frame; lights : (J, 3) unit — towards each light.
+    neighbours : (centre (3,), radius) of the other spheres (`neighbours_of`).
+    """
+    P = np.asarray(points, dtype=np.float64)
+    L = np.asarray(lights, dtype=np.float64)
+    out = np.zeros((len(L), len(P)), dtype=bool)
+    tan_m = np.tan(np.radians(margin_deg))
+    for c_b, r_b in neighbours:
+        v = np.asarray(c_b, dtype=np.float64)[None] - P                  # (M, 3) P → C_B
+        t = L @ v.T                                                      # (J, M) along l
+        miss2 = np.maximum((v * v).sum(axis=1)[None] - t * t, 0.0)        # (J, M) ⊥ distance²
+        out |= (t > 0) & (miss2 < (r_b + np.maximum(t, 0.0) * tan_m) ** 2)
+    return out

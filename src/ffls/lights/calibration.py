@@ -16,7 +16,14 @@ from numpy.typing import NDArray
 
 from ffls.conventions import normalize
 from ffls.display import luminance
-from ffls.lights.bounce import _tangent_basis, bounce_factor, second_bounce_factor
+from ffls.lights.bounce import (
+    _tangent_basis,
+    bounce_factor,
+    neighbour_bounce_factor,
+    neighbour_shadow,
+    neighbours_of,
+    second_bounce_factor,
+)
 from ffls.lights.glossy import sphere_kinds
 from ffls.lights.model import (
     FloatArray,
@@ -35,6 +42,10 @@ from ffls.lights.spheres import (
 )
 from ffls.progress import ProgressCallback
 
+# The gain γ of the light between neighbouring spheres is fitted in [0, this]: above 1 it takes
+# in an albedo given too low, or light from the object that the model lacks.
+MAX_NEIGHBOUR_GAIN = 2.0
+
 
 def refine_center(
     sp: SpherePixels,
@@ -50,7 +61,8 @@ def refine_center(
     free_lights: bool = True,
     emitter_axes: NDArray | None = None,
     fit_bounce: bool = True,
-) -> tuple[FloatArray, float, float]:
+    neighbours: Sequence[tuple[NDArray, float]] = (),
+) -> tuple[FloatArray, float, float, float | None]:
     """Refine one sphere's centre (and its floor-bounce κ) from its shading in J photos.
 
     The silhouette fixes the centre to a few hundredths of a pixel at best, and a dim rim
@@ -78,10 +90,17 @@ def refine_center(
         off that axis.
     fit_bounce : bool — False holds κ at `bounce` (the floor's albedo measured on its own
         pixels, `floor_kappa`) and refines the centre alone.
+    neighbours : sequence of (centre (3,), radius) — the other spheres near enough to light
+        this one (`ffls.lights.bounce.neighbours_of`); their light, of albedo
+        ``params.sphere_albedo`` under each photo's light, joins the model
+        (`ffls.lights.bounce.neighbour_bounce_factor`, at the start geometry) times a gain γ
+        fitted here (1: as computed; 0: a renderer without interreflections), and the pixels
+        they shadow are left out (`ffls.lights.bounce.neighbour_shadow`).
 
     Returns
     -------
-    center : (3,) float; bounce : float; relative_rms : float (median over photos).
+    center : (3,) float; bounce : float; relative_rms : float (median over photos);
+    neighbour_gain : float or None — γ (None: no neighbour).
     """
     from scipy.optimize import least_squares
     from scipy.sparse import lil_matrix
@@ -109,7 +128,9 @@ def refine_center(
     else:
         basis = np.stack(_tangent_basis(normalize(c0)), axis=1)  # (3, 2)
     n_c = basis.shape[1]
-    n_glob = n_c + int(fit_k)
+    fit_g = len(neighbours) > 0
+    n_g = n_c + int(fit_k)  # γ's index
+    n_glob = n_g + int(fit_g)
 
     # The sphere's own shadow on the floor, per photo, at the start geometry (it moves little).
     uniform0 = bounce_factor(sp, up)
@@ -122,6 +143,17 @@ def refine_center(
     if use_k and params.second_bounce:
         for j in range(J):
             second[j] = params.sphere_albedo * second_bounce_factor(sp, up, D0[j])
+
+    # What the neighbouring spheres send this one, per photo, and where they shadow it (at the
+    # start geometry too).
+    neighbour = np.zeros((J, M))
+    if len(neighbours):
+        n0 = normalize(sp.mean_normals)
+        for c_b, r_b in neighbours:
+            neighbour += params.sphere_albedo * neighbour_bounce_factor(
+                c0 + radius * n0, n0, c_b, r_b, D0)
+        Wm = Wm * ~neighbour_shadow(c0 + radius * n0, D0, list(neighbours))
+        Y = Y * Wm
 
     def evaluate(x: FloatArray) -> FloatArray:
         geo = sp.moved(c0 + radius * (basis @ x[:n_c]), radius)
@@ -145,6 +177,8 @@ def refine_center(
         else:
             direct = (np.maximum(nv, 0.0) / (vn2 * np.sqrt(vn2))) @ wts     # (J, M)
         shape = direct + kappa * (np.maximum(D @ up, 0.0)[:, None] * F + second)
+        if fit_g:
+            shape = shape + x[n_g] * neighbour
         cols = [shape] + ([np.ones_like(shape)] if params.ambient else [])
         A = np.stack(cols, axis=-1) * Wm[..., None]                      # (J, M, p)
         AtA = np.einsum("jmp,jmq->jpq", A, A) + 1e-12 * np.eye(len(cols))[None]
@@ -167,6 +201,8 @@ def refine_center(
         # Strictly inside the bounds: trf measures the gradient of a variable at its bound as 0.
         x0[n_c] = min(max(bounce, 0.01), 0.9 * params.max_bounce)
         lo[n_c], hi[n_c] = 0.0, params.max_bounce
+    if fit_g:
+        x0[n_g], lo[n_g], hi[n_g] = 1.0, 0.0, MAX_NEIGHBOUR_GAIN
     res = least_squares(evaluate, x0, jac_sparsity=sparsity.tocsr() if free_lights else None,
                         bounds=(lo, hi),
                         method="trf", loss="soft_l1", f_scale=0.02, x_scale="jac",
@@ -174,7 +210,8 @@ def refine_center(
     r = res.fun.reshape(J, M)
     per_photo = np.sqrt(np.sum(r**2, axis=1) / np.maximum(Wm.sum(axis=1), 1))
     kappa = (float(res.x[n_c]) if fit_k else float(bounce)) if use_k else 0.0
-    return c0 + radius * (basis @ res.x[:n_c]), kappa, float(np.median(per_photo))
+    gain = float(res.x[n_g]) if fit_g else None
+    return c0 + radius * (basis @ res.x[:n_c]), kappa, float(np.median(per_photo)), gain
 
 
 def calibrate_spheres(
@@ -216,6 +253,7 @@ def calibrate_spheres(
         params = replace(params, bounce=False)
     K = len(spheres.spheres)
     shifts = [0.0] * K
+    gains: list[float | None] = [None] * K  # γ of the spheres with a neighbour
     rms: list[float | None] = [None] * K
     used = [0] * K
     failed: list[str | None] = [None] * K
@@ -274,10 +312,15 @@ def calibrate_spheres(
             shading.append((sp, np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
                             np.array([r[2] for r in rows]), np.array([r[3] for r in rows]),
                             np.array([r[4] for r in rows])))
+        centers = np.array([x.center for x in current.spheres])
+        radii = np.array([x.radius for x in current.spheres])
+        is_matte = np.array([kind == "matte" for kind in kinds])
+        near_by = [neighbours_of(centers, radii, k, senders=is_matte) for k in range(K)]
         refined = [None if inputs is None else
                    refine_center(inputs[0], sph.center, sph.radius, *inputs[1:5], up, params,
-                                 sph.bounce, emitter_axes=inputs[5])
-                   for sph, inputs in zip(current.spheres, shading, strict=True)]
+                                 sph.bounce, emitter_axes=inputs[5], neighbours=near_by[k])
+                   for k, (sph, inputs) in enumerate(zip(current.spheres, shading,
+                                                         strict=True))]
         seen = [r[1] for r in refined if r is not None and np.isfinite(r[1])]
         if (kappa_floor is not None and np.isfinite(kappa_floor) and seen
                 and max(seen) >= HOLD_SHARE * kappa_floor):
@@ -291,7 +334,7 @@ def calibrate_spheres(
                     continue
                 held = refine_center(inputs[0], sph.center, sph.radius, *inputs[1:5], up,
                                      params, kappa_floor, emitter_axes=inputs[5],
-                                     fit_bounce=False)
+                                     fit_bounce=False, neighbours=near_by[k])
                 if np.all(np.isfinite(held[0])) and np.isfinite(held[2]):
                     refined[k] = held
         new_spheres = []
@@ -299,7 +342,7 @@ def calibrate_spheres(
             if result is None:
                 new_spheres.append(sph)
                 continue
-            c_new, kappa, rel = result
+            c_new, kappa, rel, gain = result
             if not (np.all(np.isfinite(c_new)) and np.isfinite(kappa)):
                 # The refinement diverged: keep the silhouette's centre (never a NaN on file).
                 new_spheres.append(sph)
@@ -324,6 +367,8 @@ def calibrate_spheres(
             shifts[k] = float(np.linalg.norm(px[0] - px[1]))
             rms[k] = rel if np.isfinite(rel) else None
             used[k] = len(shading[k][1])
+            if gain is not None and np.isfinite(gain):
+                gains[k] = gain
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
         # The plane's normal from `frame_centers`; the scene centre from the calibrated ones (a
@@ -346,6 +391,22 @@ def calibrate_spheres(
         # distance (`ffls.lights.driver.capture_light_model`).
         "near_lights": [sum(1 for e in fitted if e.position_camera is not None), len(fitted)],
     }
+    measured_gains = [g for g in gains if g is not None]
+    if measured_gains:
+        # How much of the computed light between neighbouring spheres the shading shows (1 on
+        # a real stage; 0 in a renderer without interreflections), for the photos' fits
+        # (`LightsParams.neighbour_gain`).
+        current.calibration["neighbour_gain"] = float(np.median(measured_gains))
+    w = [1.0 / float(np.linalg.norm(np.asarray(e.position_camera) - current.stage.origin_camera))
+         for e in fitted if e.position_camera is not None
+         and e.extra.get("spheres_used", 0) >= 3]
+    if len(w) >= 6:
+        # The lights' distance where three spheres or more vouch for it
+        # (`ffls.lights.driver.capture_light_model`, `LightsParams.capture_inverse_distance`).
+        med = float(np.median(w))
+        current.calibration["inverse_distance"] = {
+            "median": med, "spread": float(1.4826 * np.median(np.abs(np.array(w) - med))),
+            "photos": len(w)}
     if floor_record is not None:
         current.calibration["floor_albedo"] = floor_record
     if any(failed):

@@ -594,10 +594,23 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
     capture of the generalisation grid had one photo 6.4° off so.  The calibration photos
     tell which kind of capture this is (``calibration["near_lights"]`` [near, fitted]): when
     fewer than `NEAR_SHARE` of at least six fitted ones are near, every photo is fitted as
-    lit from a distant light.
+    lit from a distant light.  Otherwise the lights' distance there (median and spread of
+    the photos fitted with three spheres or more, ``calibration["inverse_distance"]``) becomes
+    ``capture_inverse_distance``, against which a photo whose light rests on two spheres alone
+    is checked (`ffls.lights.model.estimate_light`).  The calibration's ``neighbour_gain``
+    (the light between neighbouring spheres its shading showed) becomes
+    ``params.neighbour_gain``.
     """
-    near, fitted = (spheres.calibration or {}).get("near_lights") or (None, 0)
+    calibration = spheres.calibration or {}
+    gain = calibration.get("neighbour_gain")
+    if gain is not None:
+        params = replace(params, neighbour_gain=float(gain))
+    near, fitted = calibration.get("near_lights") or (None, 0)
     if not params.near or near is None or fitted < 6 or near >= NEAR_SHARE * fitted:
+        held = calibration.get("inverse_distance")
+        if params.near and held and params.capture_inverse_distance is None:
+            return replace(params, capture_inverse_distance=(float(held["median"]),
+                                                             float(held["spread"])))
         return params
     return replace(params, near=False)
 

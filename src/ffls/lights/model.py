@@ -32,6 +32,16 @@ are near-parallel.  sₖ = ρE/π is the irradiance E the light gives at O (norm
 through sphere k, so E = π mean(sₖ)/ρ corrects the hand-held light's changing distance (the
 paper ignored it).
 
+Spheres that stand close together (within `ffls.lights.bounce.NEIGHBOUR_REACH` radii) light
+and shadow each other: the light a matte neighbour throws on a sphere, γ ρ Hₚ per unit of its
+direct scale (`ffls.lights.bounce.neighbour_bounce_factor`, at the start light), is added to the
+shape, and the pixels a neighbour hides from the light are left out; the gain γ is calibrated
+once per capture (`LightsParams.neighbour_gain`: 1 on a real stage, 0 in a renderer without
+interreflections).  A photo whose light rests on two
+spheres alone, in a capture of near lights, is checked against the distance of the capture's
+other lights (`LightsParams.capture_inverse_distance`): two rays always nearly meet, so two
+spheres cannot vouch for the point they meet at.
+
 **Calibration** (`calibrate_spheres`, once per capture): the silhouettes leave each centre a few
 hundredths of a pixel off — at 20 px radius already 0.1–0.2° of light direction — so the centres
 and κ are refined from the shading of a spread of photos, each sphere on its own with each
@@ -57,7 +67,7 @@ from numpy.typing import NDArray
 
 from ffls.conventions import angle_between_deg, normalize
 from ffls.display import luminance
-from ffls.lights.bounce import BounceShapes, _tangent_basis
+from ffls.lights.bounce import BounceShapes, _tangent_basis, neighbour_light_shapes
 from ffls.lights.glossy import glossy_highlights, sphere_kinds
 from ffls.lights.lightsfile import (
     STATUS_OK,
@@ -71,8 +81,9 @@ from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 FloatArray = NDArray[np.float64]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
-# 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means
-LIGHTS_VERSION = 5
+# 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means;
+# 6: a two-sphere near light checked against the capture's distance
+LIGHTS_VERSION = 6
 
 
 @dataclass(frozen=True)
@@ -174,6 +185,18 @@ class LightsParams:
     luma_clip_code : float or None — set by `ffls.lights.driver.estimate_capture_lights`
         when the luma reading is used: luma codes at or above it are saturated (None: the
         photos are read in colour).
+    capture_inverse_distance : (float, float) or None — set by
+        `ffls.lights.driver.capture_light_model` for a capture of near lights: the median
+        inverse distance (1/capture units) of the calibration photos' lights fitted with three
+        spheres or more, and its robust spread (1.4826 MAD).  A photo whose light rests on two
+        spheres alone — two rays always nearly meet, so they cannot vouch for each other — and
+        lies farther from it than `near_significance` times the combined errors is fitted
+        again at that distance, and rejected if its two spheres then disagree
+        (`estimate_light`).
+    neighbour_gain : float — how much of the computed light between spheres standing close
+        together (`ffls.lights.bounce.neighbour_bounce_factor`) the photos' fits add: 1 as
+        computed; set by `ffls.lights.driver.capture_light_model` from the calibration, which
+        fits it (0 for a renderer without interreflections).
     """
 
     footprint: str = "box4"
@@ -216,6 +239,8 @@ class LightsParams:
     kinds: tuple[tuple[float, float, str], ...] | None = None
     jpeg_luma: bool = True
     luma_clip_code: float | None = None
+    capture_inverse_distance: tuple[float, float] | None = None
+    neighbour_gain: float = 1.0
 
     def key(self) -> str:
         """Digest of the parameters (with the code version) for cache keys."""
@@ -523,6 +548,8 @@ def fit_joint(
     weights: Sequence[NDArray | None] | None = None,
     bounce_shapes: BounceShapes | None = None,
     a0: NDArray | None = None,
+    held_inverse_distance: float = 0.0,
+    neighbour_light: Sequence[NDArray | None] | None = None,
 ) -> JointFit:
     """One light for all spheres: the near-light model of the module docstring.
 
@@ -536,7 +563,11 @@ def fit_joint(
     centers : (K, 3) sphere centres; origin : (3,) scene centre; up_camera : (3,) — camera frame.
     d0 : (3,) start direction; w0 : start inverse distance; s0 : (K,) start scales.
     bounces : (K,) calibrated κₖ (default 0).
-    fit_distance : bool — False keeps w = 0 (a light at infinity).
+    fit_distance : bool — False keeps w at `held_inverse_distance` (default 0: a light at
+        infinity).
+    neighbour_light : per sphere (Mₖ,) float or None, optional — the light the neighbouring
+        spheres send each pixel, per unit of this sphere's direct scale
+        (`neighbour_light_shapes`), added to the model's shape.
     weights : per sphere (M,) float or None — robust weights of the pixels (from each sphere's
         own fit, `SphereFit.weights`); pixels at 0 are left out, the others' residuals are
         scaled by √w (a weighted least-squares step of the same IRLS).
@@ -577,6 +608,7 @@ def fit_joint(
 
     chosen = selection(d0, w0)
     N_list, OP_list, y_list, F_list, G_list, k_list, sw_list = [], [], [], [], [], [], []
+    H_list: list[NDArray] = []
     for k, ((good, F_all, G_all), y, sp) in enumerate(zip(chosen, values, pixels, strict=True)):
         wk = None if weights is None else weights[k]
         n_good = int(good.sum())
@@ -585,6 +617,9 @@ def fit_joint(
         y_list.append(np.asarray(y, np.float64)[good])
         F_list.append(F_all[good] if F_all is not None else np.zeros(n_good))
         G_list.append(G_all[good] if G_all is not None else np.zeros(n_good))
+        nb = None if neighbour_light is None else neighbour_light[k]
+        H_list.append(np.asarray(nb, np.float64)[good] if nb is not None
+                      else np.zeros(n_good))
         k_list.append(np.full(n_good, k))
         sw_list.append(np.ones(n_good) if wk is None
                        else np.sqrt(np.asarray(wk, np.float64)[good]))
@@ -593,6 +628,7 @@ def fit_joint(
     y = np.concatenate(y_list)
     F = np.concatenate(F_list)
     G = np.concatenate(G_list)
+    H = np.concatenate(H_list)
     k2 = kappa * params.sphere_albedo  # (K,) the second order's κ ρ
     kid = np.concatenate(k_list)
     sw = np.concatenate(sw_list)
@@ -603,10 +639,11 @@ def fit_joint(
     e1, e2 = _tangent_basis(d0)
     use_a = params.ambient
     n_geo = 3 if fit_distance else 2
-    facing = params.emitter == "lambertian" and fit_distance
+    held_w = 0.0 if fit_distance else float(held_inverse_distance)
+    facing = params.emitter == "lambertian" and (fit_distance or held_w > 0)
 
     def split(x: FloatArray):
-        w = x[2] if fit_distance else 0.0
+        w = x[2] if fit_distance else held_w
         s = x[n_geo:n_geo + K]
         a = x[n_geo + K:n_geo + 2 * K] if use_a else np.zeros(K)
         return x[0], x[1], w, s, a
@@ -649,7 +686,7 @@ def fit_joint(
         vcu = vc @ up
         bu = kappa * np.maximum(vcu, 0.0) / vcn**3       # (K,)
         bg = k2 / vcn**3                                 # (K,) the second order's strength
-        shape = direct + bu[kid] * F + bg[kid] * G
+        shape = direct + bu[kid] * F + bg[kid] * G + H
         pred = s[kid] * shape + a[kid]
         if not want_jac:
             return pred, None
@@ -714,12 +751,13 @@ def fit_joint(
         # A light behind the scene centre or inside the spheres' region is no near light.
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, 0.0, s,
                          params, bounces, fit_distance=False, weights=weights,
-                         bounce_shapes=shapes)
+                         bounce_shapes=shapes, neighbour_light=neighbour_light)
     if (_pass == 0 and np.any(kappa > 0) and angle_between_deg(d, d0) > 0.01
             and not _same_selection(chosen, selection(d, w))):
         return fit_joint(values, saturated, pixels, centers, origin, up_camera, d, w, s,
                          params, bounces, fit_distance, _pass=1, weights=weights,
-                         bounce_shapes=shapes, a0=a if use_a else None)
+                         bounce_shapes=shapes, a0=a if use_a else None,
+                         held_inverse_distance=held_w, neighbour_light=neighbour_light)
     if fit_distance:
         dof = max(len(y) - len(x_fit), 1)
         sigma2 = float(r @ r) / dof
@@ -858,7 +896,8 @@ def estimate_light(
                          saturated=total_sat)
     if any_glossy:
         return _glossy_entry(image, stage, fits, idx, origins, centers, params, disagreement,
-                             total_sat, values, sats, pixels, up, kappa)
+                             total_sat, values, sats, pixels, up, kappa,
+                             np.array([s.radius for s in spheres.spheres]))
     D = np.array([fits[i].direction for i in idx])
     wts = np.array([fits[i].lit_pixels for i in idx], dtype=np.float64)
     X = triangulate(centers[idx], D, wts) if params.near and len(idx) >= 2 else None
@@ -878,21 +917,64 @@ def estimate_light(
 
     fit_distance = params.near and len(idx) >= 2
     wts_px = sub([f.weights for f in fits]) if params.robust else None
+    # The light the spheres throw on each other, and their shadows on each other (none on most
+    # stages: they stand apart): the shadowed pixels are left out as saturated ones are.
+    radii = np.array([s.radius for s in spheres.spheres])
+    neighbour, shadowed = neighbour_light_shapes(pixels, centers, radii, O, d0, w0,
+                                                 params.neighbour_gain * params.sphere_albedo)
+    neighbour = sub(neighbour)
+    sats = [q if h is None else q | h for q, h in zip(sats, shadowed, strict=True)]
     joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
                       params, kappa[idx], fit_distance=fit_distance, weights=wts_px,
-                      bounce_shapes=shapes)
+                      bounce_shapes=shapes, neighbour_light=neighbour)
     stage_radius = float(np.max(np.linalg.norm(centers - O, axis=1)))
     if fit_distance and not (joint.inverse_distance > params.near_significance
                              * joint.inverse_distance_se
                              and joint.inverse_distance * params.far_factor * stage_radius > 1):
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
                           joint.direction, 0.0, joint.scales, params, kappa[idx],
-                          fit_distance=False, weights=wts_px, bounce_shapes=shapes)
+                          fit_distance=False, weights=wts_px, bounce_shapes=shapes,
+                          neighbour_light=neighbour)
+    if fit_distance and len(idx) == 2 and params.capture_inverse_distance is not None:
+        w_c, spread = params.capture_inverse_distance
+        if not distance_plausible(joint, w_c, spread, params.near_significance):
+            held = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
+                             joint.direction, w_c, joint.scales, params, kappa[idx],
+                             fit_distance=False, weights=wts_px, bounce_shapes=shapes,
+                             held_inverse_distance=w_c, neighbour_light=neighbour)
+            X = O + held.direction / w_c
+            dis = angle_between_deg(D, normalize(X[None] - centers[idx]))
+            disagreement[idx] = dis
+            if float(np.max(dis)) > params.max_disagreement_deg:
+                placed = (f"{1 / joint.inverse_distance:.3g} from the scene centre"
+                          if joint.inverse_distance > 0 else "at infinity")
+                for i in idx:
+                    fits[i].ok = False
+                    fits[i].reason = (f"the two spheres place the light {placed} (this "
+                                      f"capture's lights: {1 / w_c:.3g}); there they "
+                                      f"disagree by {float(np.sum(dis)):.1f}° (shadowed or "
+                                      "occluded?)")
+                return _rejected(image, f"only 0 of {K} spheres usable (need {min_spheres}): "
+                                 + "; ".join(f"sphere {f.index}: {f.reason}"
+                                             for f in fits if not f.ok),
+                                 per_sphere=_per_sphere(fits, stage, disagreement),
+                                 saturated=total_sat)
+            joint = held
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance
     return _entry(image, stage, joint.direction, position, joint.scales, params, fits,
                   disagreement, centers, idx, total_sat, joint.relative_rms)
+
+
+def distance_plausible(joint: JointFit, inverse_distance: float, spread: float,
+                       significance: float) -> bool:
+    """Whether a photo's fitted light lies at this capture's distance: its inverse distance
+    within `significance` times the combined error (its standard error and the capture's
+    spread) of the capture's median `inverse_distance` (1/capture units)."""
+    se = joint.inverse_distance_se if np.isfinite(joint.inverse_distance_se) else 0.0
+    tol = significance * float(np.hypot(se, spread))
+    return abs(joint.inverse_distance - inverse_distance) <= tol
 
 
 def _glossy_fits(lum: NDArray, sat: NDArray, spheres: SpheresResult, fits: list[SphereFit],
@@ -928,7 +1010,7 @@ def _ray_weights(fits: Sequence[SphereFit], idx: Sequence[int], by_error: bool) 
 def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], origins: FloatArray,
                   centers: FloatArray, params: LightsParams, disagreement: FloatArray,
                   total_sat: int, values, sats, pixels, up: FloatArray,
-                  kappa: FloatArray) -> LightEntry:
+                  kappa: FloatArray, radii: FloatArray) -> LightEntry:
     """The photo's light when glossy spheres take part (issue 10).
 
     Matte spheres used give one direction by the joint fit (and the irradiance); every sphere
@@ -955,15 +1037,22 @@ def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], orig
         d0 = mean_direction(Dm, wm) if Xm is None else normalize(Xm - O)
         w0 = 0.0 if Xm is None else 1.0 / float(np.linalg.norm(Xm - O))
         near = params.near and len(matte) >= 2
+        # The light of the matte spheres on each other (glossy ones send next to none).
+        is_matte = np.array([f.kind == "matte" for f in fits])
+        nb, shadowed = neighbour_light_shapes(
+            [sp if m else None for sp, m in zip(pixels, is_matte, strict=True)], centers, radii,
+            O, d0, w0, params.neighbour_gain * params.sphere_albedo, senders=is_matte)
+        sats = [q if h is None else q | h for q, h in zip(sats, shadowed, strict=True)]
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[matte], O, up, d0, w0,
-                          s0, params, kappa[matte], fit_distance=near, weights=wpx)
+                          s0, params, kappa[matte], fit_distance=near, weights=wpx,
+                          neighbour_light=sub(nb))
         stage_radius = float(np.max(np.linalg.norm(centers - O, axis=1)))
         if near and not (joint.inverse_distance > params.near_significance
                          * joint.inverse_distance_se
                          and joint.inverse_distance * params.far_factor * stage_radius > 1):
             joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[matte], O, up,
                               joint.direction, 0.0, joint.scales, params, kappa[matte],
-                              fit_distance=False, weights=wpx)
+                              fit_distance=False, weights=wpx, neighbour_light=sub(nb))
         scales = joint.scales
         X_joint = (None if joint.inverse_distance <= 0
                    else O + joint.direction / joint.inverse_distance)
