@@ -82,7 +82,7 @@ FloatArray = NDArray[np.float64]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
 # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means;
-# 6: a two-sphere near light checked against the capture's distance
+# 6: a two-sphere near light checked against the capture's distance; neighbouring spheres
 LIGHTS_VERSION = 6
 
 
