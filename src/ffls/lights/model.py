@@ -838,6 +838,7 @@ def estimate_light(
     if "glossy" in kinds:
         fits = _glossy_fits(np.nan_to_num(luminance(rad)), sat, spheres, fits, kinds, params)
     centers = np.array([s.center for s in spheres.spheres])
+    radii = np.array([s.radius for s in spheres.spheres])
     # Where each sphere's ray towards the light starts: a glossy sphere's highlight point.
     origins = np.array([f.origin if f.origin is not None else c
                         for f, c in zip(fits, centers, strict=True)])
@@ -896,8 +897,7 @@ def estimate_light(
                          saturated=total_sat)
     if any_glossy:
         return _glossy_entry(image, stage, fits, idx, origins, centers, params, disagreement,
-                             total_sat, values, sats, pixels, up, kappa,
-                             np.array([s.radius for s in spheres.spheres]))
+                             total_sat, values, sats, pixels, up, kappa, radii)
     D = np.array([fits[i].direction for i in idx])
     wts = np.array([fits[i].lit_pixels for i in idx], dtype=np.float64)
     X = triangulate(centers[idx], D, wts) if params.near and len(idx) >= 2 else None
@@ -918,12 +918,11 @@ def estimate_light(
     fit_distance = params.near and len(idx) >= 2
     wts_px = sub([f.weights for f in fits]) if params.robust else None
     # The light the spheres throw on each other, and their shadows on each other (none on most
-    # stages: they stand apart): the shadowed pixels are left out as saturated ones are.
-    radii = np.array([s.radius for s in spheres.spheres])
+    # stages: they stand apart).
     neighbour, shadowed = neighbour_light_shapes(pixels, centers, radii, O, d0, w0,
                                                  params.neighbour_gain * params.sphere_albedo)
     neighbour = sub(neighbour)
-    sats = [q if h is None else q | h for q, h in zip(sats, shadowed, strict=True)]
+    sats = _with_shadows(sats, shadowed)
     joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
                       params, kappa[idx], fit_distance=fit_distance, weights=wts_px,
                       bounce_shapes=shapes, neighbour_light=neighbour)
@@ -965,6 +964,13 @@ def estimate_light(
         position = O + joint.direction / joint.inverse_distance
     return _entry(image, stage, joint.direction, position, joint.scales, params, fits,
                   disagreement, centers, idx, total_sat, joint.relative_rms)
+
+
+def _with_shadows(saturated: Sequence[NDArray], shadowed: Sequence[NDArray | None]
+                  ) -> list[NDArray]:
+    """Per sphere, its unusable pixels with those a neighbour shadows added: the fits leave
+    both out alike."""
+    return [q if h is None else q | h for q, h in zip(saturated, shadowed, strict=True)]
 
 
 def distance_plausible(joint: JointFit, inverse_distance: float, spread: float,
@@ -1042,7 +1048,7 @@ def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], orig
         nb, shadowed = neighbour_light_shapes(
             [sp if m else None for sp, m in zip(pixels, is_matte, strict=True)], centers, radii,
             O, d0, w0, params.neighbour_gain * params.sphere_albedo, senders=is_matte)
-        sats = [q if h is None else q | h for q, h in zip(sats, shadowed, strict=True)]
+        sats = _with_shadows(sats, shadowed)
         joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[matte], O, up, d0, w0,
                           s0, params, kappa[matte], fit_distance=near, weights=wpx,
                           neighbour_light=sub(nb))
