@@ -306,3 +306,22 @@ def test_frame_centres_weigh_the_two_depths_by_their_errors():
     # Not calibrated: the centre is the silhouette's and stays.
     plain = Sphere(sil, 0.06, (100.0, 100.0, 35.0), 0.08, 800)
     assert np.allclose(frame_centers([plain])[0], sil)
+
+
+def test_the_spheres_size_window_holds_the_cleanest_or_the_largest_disc():
+    """With a bright floor four spheres of 25–35 px score no better than a 5 px blob of the
+    object (the grid's "floor albedo 0.3", seed 1): the window of the largest disc keeps them.
+    With one sphere, the cleanest and largest disc outranks two smaller round things that
+    outnumber it."""
+    from ffls.lights.detect import _screen_discs
+
+    floor = [(0.651, (197.0, 142.0, 5.5)), (0.636, (53.0, 237.0, 35.4)),
+             (0.635, (345.0, 237.0, 35.4)), (0.632, (94.0, 86.0, 25.3)),
+             (0.632, (304.0, 86.0, 25.3))]
+    kept = [c[2] for c, _, reason in _screen_discs(floor, 0.3) if reason is None]
+    assert sorted(kept) == [25.3, 25.3, 35.4, 35.4]
+    one = [(0.95, (100.0, 100.0, 35.0)), (0.90, (300.0, 100.0, 10.0)),
+           (0.68, (300.0, 200.0, 5.0))]
+    out = _screen_discs(one, 0.3)
+    assert [c[2] for c, _, reason in out if reason is None] == [35.0]
+    assert all("outside the spheres'" in reason for c, _, reason in out if c[2] < 35)

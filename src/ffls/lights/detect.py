@@ -265,15 +265,19 @@ def _screen_discs(scored: list[tuple[float, tuple[float, float, float]]], min_sc
         out.append((c, s, reason))
     # The spheres share one radius, so their image radii differ only by their distances: the
     # largest set of clean candidates whose radii span at most `SIZE_RANGE` and hold the
-    # cleanest disc is taken as the spheres' (ties: the larger summed score).  Eq. (1) and the
-    # plane test judge the rest.  The cleanest disc must be in it: with one sphere, two round
+    # cleanest or the largest disc is taken as the spheres' (ties: the larger summed score).
+    # Eq. (1) and the plane test judge the rest.  The cleanest disc alone would not do: with a
+    # bright floor the spheres' discs are no cleaner than a 5 px blob of the object (0.632–0.636
+    # against 0.651 on the generalisation grid's "floor albedo 0.3", seed 1), and that blob's
+    # window left out all four spheres.  Nor would the count alone: with one sphere, two round
     # things of the object (its 10 px gold ball, a 5 px blob: scores 0.90 and 0.68) outnumber
-    # the sphere of 35 px (0.95).
+    # the sphere of 35 px (0.95) — which is both the cleanest and the largest disc there.
     clean = [(c[2], s) for c, s, r in out if r is None]
-    top = distinct[0][1][2]
+    anchors = (distinct[0][1][2], max(q for q, _ in clean))
     best_window = max(((sum(1 for q, _ in clean if a <= q <= SIZE_RANGE * a),
                         sum(t for q, t in clean if a <= q <= SIZE_RANGE * a), a)
-                       for a, _ in clean if a <= top <= SIZE_RANGE * a))
+                       for a, _ in clean
+                       if any(a <= anchor <= SIZE_RANGE * a for anchor in anchors)))
     lo = best_window[2]
     for i, (c, s, r) in enumerate(out):
         if r is None and not lo <= c[2] <= SIZE_RANGE * lo:
