@@ -25,6 +25,7 @@ from ffls.lights.bounce import (
     second_bounce_factor,
 )
 from ffls.lights.glossy import sphere_kinds
+from ffls.lights.limb import limb_intercept, photo_depths
 from ffls.lights.model import (
     FloatArray,
     LightsParams,
@@ -42,6 +43,10 @@ from ffls.lights.spheres import (
 )
 from ffls.progress import ProgressCallback
 
+# The shading moves a centre by at most this many radii along each axis (`refine_center`); a
+# centre within `BOUND_TOL` radii of it stopped there (`calibrate_spheres`).
+MAX_MOVE = 0.5
+BOUND_TOL = 1e-3
 # The gain γ of the light between neighbouring spheres is fitted in [0, this]: above 1 it takes
 # in an albedo given too low, or light from the object that the model lacks.
 MAX_NEIGHBOUR_GAIN = 2.0
@@ -196,7 +201,7 @@ def refine_center(
     x0 = np.zeros(n_glob + n_loc)
     lo = np.full_like(x0, -np.inf)
     hi = np.full_like(x0, np.inf)
-    lo[:n_c], hi[:n_c] = -0.5, 0.5  # the centre moves by less than half a radius
+    lo[:n_c], hi[:n_c] = -MAX_MOVE, MAX_MOVE  # the centre moves by less than half a radius
     if fit_k:
         # Strictly inside the bounds: trf measures the gradient of a variable at its bound as 0.
         x0[n_c] = min(max(bounce, 0.01), 0.9 * params.max_bounce)
@@ -257,12 +262,14 @@ def calibrate_spheres(
     rms: list[float | None] = [None] * K
     used = [0] * K
     failed: list[str | None] = [None] * K
+    at_bound = [False] * K  # the refined centre stopped at the bound of its move
     steps = params.calibration_rounds * (len(photos) + K)
     step = 0
     # κ from the floor's own pixels (`floor_kappa`) when the spheres' albedo is known.
     kappa_floor: float | None = None
     floor_record: dict | None = None
     for _ in range(params.calibration_rounds):
+        at_bound = [False] * K  # of this round's refinement
         pixels = fit_pixels(current, params)
         up = current.stage.axes_camera[2]
         entries = []
@@ -369,6 +376,10 @@ def calibrate_spheres(
             used[k] = len(shading[k][1])
             if gain is not None and np.isfinite(gain):
                 gains[k] = gain
+            # Stopped at the bound of its move (half a radius along a camera axis): the
+            # shading's cost had its minimum beyond it, and the depth is no measurement.
+            at_bound[k] = bool(params.calibrate_depth and np.max(np.abs(
+                c_new - np.asarray(sph.center))) >= (MAX_MOVE - BOUND_TOL) * sph.radius)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
         # The plane's normal from `frame_centers`; the scene centre from the calibrated ones (a
@@ -382,6 +393,29 @@ def calibrate_spheres(
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,
                                 current.up_known)
+    # The silhouettes' depths along the calibrated lines of sight, photo by photo under the
+    # lights just fitted (`ffls.lights.limb`).  Where the shading left a depth at its bound,
+    # the capture's depths from the shading are no measurement, and the stage's plane takes
+    # the mean of both kinds (`frame_centers`); otherwise they are only recorded.
+    images = [rad for rad, _ in photos]
+    limbs: list[list[float] | None] = [None] * K
+    for k, sph in enumerate(current.spheres):
+        if kinds[k] != "matte":
+            continue
+        towards = [light_towards(e, sph.center) for e in entries]
+        depths, cosines = photo_depths(images, towards, sph.center, sph.radius, current.K,
+                                       current.distortion)
+        fit = limb_intercept(depths, cosines)
+        if fit is not None and np.isfinite(fit[0]) and fit[0] > sph.radius:
+            limbs[k] = [fit[0], fit[1], fit[2], int(np.isfinite(depths).sum())]
+    use_limb = any(at_bound) and all(x is not None for x in limbs)
+    if use_limb:
+        current.spheres = [replace(sph, limb_depth=(x[0], x[1]))
+                           for sph, x in zip(current.spheres, limbs, strict=True)]
+        centers = np.array([x.center for x in current.spheres])
+        current.stage = stage_frame_from_spheres(
+            frame_centers(current.spheres, rms),
+            centers.mean(axis=0) if stage_origin is None else stage_origin, stage_up)
     fitted = [e for e in entries if e.ok]
     current.calibration = {
         "photos": len(photos), "rounds": params.calibration_rounds,
@@ -407,11 +441,26 @@ def calibrate_spheres(
         current.calibration["inverse_distance"] = {
             "median": med, "spread": float(1.4826 * np.median(np.abs(np.array(w) - med))),
             "photos": len(w)}
+    current.calibration["depth_at_bound"] = at_bound
+    if any(x is not None for x in limbs):
+        # Per sphere: [depth at l·v = 0, its standard error, depth per unit l·v, photos].
+        current.calibration["limb_depth"] = limbs
+        current.calibration["limb_plane"] = use_limb
     if floor_record is not None:
         current.calibration["floor_albedo"] = floor_record
     if any(failed):
         current.calibration["failed"] = failed
     return current
+
+
+def light_towards(entry, center: NDArray) -> NDArray | None:
+    """Unit direction from `center` towards the light of a fitted photo (camera frame), or
+    None for a rejected one."""
+    if not entry.ok or entry.direction_camera is None:
+        return None
+    if entry.position_camera is not None:
+        return normalize(np.asarray(entry.position_camera, dtype=np.float64) - center)
+    return normalize(np.asarray(entry.direction_camera, dtype=np.float64))
 
 
 # The floor's measured albedo replaces the shading's κ when one sphere's shading sees at least

@@ -37,6 +37,7 @@ from ffls.lights.lightsfile import (
     SphereRecord,
     entry_from_dict,
 )
+from ffls.lights.limb import outline_ring_pixels
 from ffls.lights.model import (
     LIGHTS_VERSION,
     LightsParams,
@@ -349,6 +350,13 @@ def prepare_spheres(
             # The floor's ring: its normal (`with_floor_normal`) or its albedo (`floor_kappa`).
             f_rows, f_cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
             rows, cols = np.concatenate([rows, f_rows]), np.concatenate([cols, f_cols])
+        # The band across each outline: the silhouettes' depths photo by photo
+        # (`ffls.lights.limb`), which set the stage's plane.
+        b_rows, b_cols = outline_ring_pixels([s.circle_px for s in spheres.spheres],
+                                             spheres.shape)
+        width = int(spheres.shape[1])
+        flat = np.unique(np.concatenate([rows * width + cols, b_rows * width + b_cols]))
+        rows, cols = flat // width, flat % width
         # Decoding is the cost: `jobs` processes, each sending back only these pixels, kept
         # as such and put in full-size images one at a time (`ScatteredPhotos`).
         photos = ScatteredPhotos([
@@ -356,7 +364,8 @@ def prepare_spheres(
                                           capture.camera.response, reference, jobs)
             if got is not None and tuple(got[0]) == tuple(spheres.shape)])
     else:
-        windows = sphere_windows(spheres, reach=RING[1] + 0.2 if want_floor else 1.6)
+        # (1.6 radii and 6 px hold the outline's band of `ffls.lights.limb` too.)
+        windows = sphere_windows(spheres, reach=RING[1] + 0.2 if want_floor else 1.6, pad=6.0)
         for p in pick:
             try:
                 lin = load_radiance_windows(paths[p], windows, capture.camera.response,
@@ -771,7 +780,8 @@ def estimate_capture_lights(
         "circle_px": [float(x) for x in s.circle_px], "edge_points": s.edge_points,
         "silhouette_center": None if s.silhouette_center is None
         else [float(x) for x in s.silhouette_center],
-        "bounce": float(s.bounce), "masked_pixels": len(s.excluded)})
+        "bounce": float(s.bounce), "masked_pixels": len(s.excluded),
+        "limb_depth": None if s.limb_depth is None else [float(x) for x in s.limb_depth]})
         for s in spheres.spheres]
     extra = {"parameters": asdict(params), "calibration": _finite_or_none(spheres.calibration),
              "candidates": _finite_or_none(spheres.candidates),

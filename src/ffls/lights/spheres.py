@@ -45,7 +45,7 @@ FloatArray = NDArray[np.float64]
 # 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce;
 # 8: glossy spheres found without hints, sub-pixel peaks of small highlights;
 # 9: refine_circle iterates to convergence
-SPHERES_VERSION = 9
+SPHERES_VERSION = 10
 # From this outline radius (pixels) on, a sphere is fitted one ray a pixel, on a lattice
 # capped at `LightsParams.one_ray_pixels` (`sphere_pixels`).
 ONE_RAY_FROM_PX = 64.0
@@ -768,6 +768,8 @@ class Sphere:
     bounce : float — the floor-bounce coefficient κ calibrated for this sphere (0: none).
     excluded : list of (row, col) — pixels inside the outline that do not show the sphere
         (something in front of it; see `occluded_pixels`), left out of every fit.
+    limb_depth : (depth, standard error) or None — the silhouette's depth along the line of
+        sight of `center`, photo by photo at l·v = 0 (`ffls.lights.limb`), capture units.
     """
 
     center: FloatArray
@@ -778,6 +780,7 @@ class Sphere:
     silhouette_center: FloatArray | None = None
     bounce: float = 0.0
     excluded: list = field(default_factory=list)
+    limb_depth: tuple[float, float] | None = None
 
     def to_dict(self) -> dict:
         return {
@@ -788,6 +791,8 @@ class Sphere:
             else [float(x) for x in self.silhouette_center],
             "bounce": float(self.bounce),
             "excluded": [[int(r), int(c)] for r, c in self.excluded],
+            "limb_depth": None if self.limb_depth is None
+            else [float(x) for x in self.limb_depth],
         }
 
     @classmethod
@@ -797,7 +802,9 @@ class Sphere:
                    tuple(float(x) for x in d["circle_px"]), float(d["edge_residual_px"]),
                    int(d["edge_points"]), None if sc is None else np.asarray(sc, float),
                    float(d.get("bounce", 0.0)),
-                   [(int(r), int(c)) for r, c in d.get("excluded", [])])
+                   [(int(r), int(c)) for r, c in d.get("excluded", [])],
+                   None if d.get("limb_depth") is None
+                   else tuple(float(x) for x in d["limb_depth"]))
 
 
 @dataclass
@@ -886,31 +893,42 @@ def frame_centers(spheres: Sequence[Sphere],
     centre keeps its calibrated line of sight, at the inverse-variance mean of the two depths,
     the shading's error taken as its residual share of the radius (R × relative RMS of the
     calibration; R when not calibrated).  Generalisation grid: stage tilt 0.25° → 0.06° with six
-    spheres, 0.58° → 0.10° on a bright floor, 0.012° → 0.007° direct only.  The light fits keep
-    the calibrated centres.
+    spheres, 0.58° → 0.10° on a bright floor, 0.012° → 0.007° direct only.
+
+    When every sphere also carries its depth from the silhouettes photo by photo at l·v = 0
+    (``limb_depth``, `ffls.lights.limb`; the calibration sets it when the shading left a depth
+    at the bound of its move), the plane takes the mean of that depth and the one above.  At
+    the bound the shading's depth is no measurement — on issue 10's stage A its cost's minimum
+    lies beyond the bound even when started at the truth — and the limb depths' own errors
+    (edge biases of a few hundredths of a pixel) are independent of it.  All spheres or none:
+    the limb depths share a bias of their own, and a plane through depths of both kinds would
+    tilt by the difference.  The light fits keep the calibrated centres.
 
     Parameters
     ----------
-    spheres : the spheres (``center`` calibrated, ``silhouette_center`` by eq. (1)).
+    spheres : the spheres (``center`` calibrated, ``silhouette_center`` by eq. (1),
+        ``limb_depth`` optional).
     relative_rms : (K,) each sphere's calibration residual, optional.
     """
     out = []
     rel = list(relative_rms) if relative_rms is not None else [None] * len(spheres)
+    with_limb = bool(spheres) and all(
+        s.limb_depth is not None and np.isfinite(s.limb_depth[0]) for s in spheres)
     for s, rr in zip(spheres, rel, strict=True):
         c = np.asarray(s.center, dtype=np.float64)
-        if s.silhouette_center is None:
-            out.append(c)
-            continue
         z_cal = float(np.linalg.norm(c))
-        z_sil = float(np.linalg.norm(np.asarray(s.silhouette_center, dtype=np.float64)))
-        sigma_sil = z_sil * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
-            / max(float(s.circle_px[2]), 1e-9)
-        sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
-        if not (np.isfinite(sigma_sil) and sigma_sil > 0 and sigma_cal > 0):
-            out.append(c)
-            continue
-        w = sigma_sil ** 2 / (sigma_sil ** 2 + sigma_cal ** 2)  # the calibrated depth's weight
-        out.append(c / z_cal * (w * z_cal + (1.0 - w) * z_sil))
+        z = z_cal
+        if s.silhouette_center is not None:
+            z_sil = float(np.linalg.norm(np.asarray(s.silhouette_center, dtype=np.float64)))
+            sigma_sil = z_sil * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
+                / max(float(s.circle_px[2]), 1e-9)
+            sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
+            if np.isfinite(sigma_sil) and sigma_sil > 0 and sigma_cal > 0:
+                w = sigma_sil ** 2 / (sigma_sil ** 2 + sigma_cal ** 2)  # the calibrated weight
+                z = w * z_cal + (1.0 - w) * z_sil
+        if with_limb:
+            z = 0.5 * (z + float(s.limb_depth[0]))
+        out.append(c / z_cal * z)
     return np.array(out)
 
 
