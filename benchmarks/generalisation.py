@@ -30,7 +30,9 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/generalisation.py --out /tmp/f
 cores; ``--only TEXT`` runs the rows whose name contains TEXT; ``--direct-only`` renders them
 without interreflections, a diagnostic of what the misses come from; ``--depths`` prints each
 sphere's depth error from its silhouette and after the shading calibration, a diagnostic of the
-stage tilt).
+stage tilt; ``--seeds N`` runs every row with N seeds — other hand-held light positions and
+path-tracing noise — and prints each seed's table and the stage tilt across them: one seed's
+tilt is one draw, the seeds show how far it moves).
 """
 
 from __future__ import annotations
@@ -115,8 +117,9 @@ def render(row: Row, args: argparse.Namespace) -> Path:
     # The light's kind joins the name: slugs are cut at 60 characters, and a long row's name
     # with " (direct only)" would otherwise share the folder of the row with interreflections.
     direct = "-direct" if row.direct_only and "direct" not in slug(row.name) else ""
+    seed = f"-s{args.seed}" if args.seed else ""  # seed 0 keeps the folders it always had
     folder = (args.out / f"{slug(row.name)}{direct}-{args.width}x{args.height}-{args.spp}"
-              f"-{args.photos}")
+              f"-{args.photos}{seed}")
     cfg = SynthConfig(light=row.light, layout=row.layout, count=args.photos, distance=2.0,
                       lamp=row.lamp, width=args.width, height=args.height, spp=args.spp,
                       seed=args.seed, direct_only=row.direct_only, encoding=row.encoding,
@@ -286,37 +289,8 @@ def print_table(results: list[dict[str, Any]]) -> None:
               f"{'PASS' if ok else 'FAIL: ' + ', '.join(fails)}")
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--out", type=Path, required=True,
-                    help="folder where the virtual captures are rendered and cached")
-    ap.add_argument("--width", type=int, default=400)
-    ap.add_argument("--height", type=int, default=300)
-    ap.add_argument("--spp", type=int, default=32)
-    ap.add_argument("--photos", type=int, default=16, help="photos per stage (default: 16)")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--jobs", type=int, default=2)
-    ap.add_argument("--only", nargs="*", default=None, metavar="TEXT",
-                    help="run only the rows whose name contains one of the TEXTs")
-    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
-    ap.add_argument("--depths", action="store_true",
-                    help="also print each sphere's depth error, silhouette and calibrated (a "
-                         "diagnostic of the stage tilt)")
-    ap.add_argument("--direct-only", action="store_true",
-                    help="a diagnostic, not the grid: render the rows without interreflections "
-                         "(the light the sphere model lacks but for the floor's bounce)")
-    args = ap.parse_args(argv)
-    rows = [r for r in ROWS if not args.only or any(s in r.name for s in args.only)]
-    if args.direct_only:
-        rows = [replace(r, name=f"{r.name} (direct only)", direct_only=True) for r in rows]
-    print(f"Generalisation: {len(rows)} stages, {args.photos} photos each, "
-          f"{args.width}×{args.height} px, {args.spp} spp", file=sys.stderr)
-    results = []
-    for row in rows:
-        folder = render(row, args)
-        results.append(score(row, folder, args.jobs))
-        r = results[-1]
-        print(f"  {row.name}: {r['error'] or 'done'} ({r['seconds']:.0f} s)", file=sys.stderr)
+def report(results: list[dict[str, Any]], args: argparse.Namespace) -> None:
+    """The table of one seed's rows, its notes, and ``--json``."""
     print("\nErrors of direction_camera (degrees) over the accepted photos; tilt = stage normal "
           "(in parentheses: < 3 spheres, not a target); rej = rejected photos; decoys = decoys "
           "kept as spheres; missed = real spheres not found")
@@ -336,13 +310,85 @@ def main(argv: list[str] | None = None) -> int:
     passed = sum(verdict(r)[0] for r in results)
     print(f"\n{passed} of {len(results)} stages meet every target")
     if args.json:
-        args.json.write_text(json.dumps([{
+        path = args.json if not args.seed else args.json.with_suffix(f".s{args.seed}.json")
+        path.write_text(json.dumps([{
             "stage": r["row"].name, "target": r["row"].target, "error": r["error"],
             "max": float(r["errors"].max()) if len(r.get("errors", [])) else None,
             "median": float(np.median(r["errors"])) if len(r.get("errors", [])) else None,
             "tilt": r.get("tilt"), "rejected": r.get("rejected"), "kept": r.get("kept"),
             "missed": r.get("missed"), "spread": r.get("spread"), "seconds": r["seconds"],
         } for r in results], indent=1))
+
+
+def print_seeds(rows: list[Row], by_seed: dict[int, list[dict[str, Any]]]) -> None:
+    """Each row's stage tilt and largest direction error for every seed, and how many of the
+    seeds meet all of the row's targets."""
+    seeds = list(by_seed)
+    print("\nAcross seeds: stage tilt (degrees; — fewer than 3 spheres) and the largest error "
+          "per seed; pass = seeds meeting every target")
+    head = f"{'stage':<66}" + "".join(f"{'tilt s' + str(k):>10}" for k in seeds)
+    head += f"{'worst max':>11}{'pass':>7}"
+    print(head)
+    print("-" * len(head))
+    for i, row in enumerate(rows):
+        cells, worst, passed = "", 0.0, 0
+        for k in seeds:
+            r = by_seed[k][i]
+            tilt = r.get("tilt")
+            cells += (f"{tilt:>10.3f}" if tilt is not None and r.get("spheres_true", 0) >= 3
+                      else f"{'—':>10}")
+            if len(r.get("errors", [])):
+                worst = max(worst, float(np.max(r["errors"])))
+            passed += int(verdict(r)[0])
+        print(f"{row.name:<66}{cells}{worst:>11.3f}{passed:>4}/{len(seeds)}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", type=Path, required=True,
+                    help="folder where the virtual captures are rendered and cached")
+    ap.add_argument("--width", type=int, default=400)
+    ap.add_argument("--height", type=int, default=300)
+    ap.add_argument("--spp", type=int, default=32)
+    ap.add_argument("--photos", type=int, default=16, help="photos per stage (default: 16)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="run every row with this many seeds from --seed on (other light "
+                         "positions and path-tracing noise), and print the stage tilt of each")
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--only", nargs="*", default=None, metavar="TEXT",
+                    help="run only the rows whose name contains one of the TEXTs")
+    ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
+    ap.add_argument("--depths", action="store_true",
+                    help="also print each sphere's depth error, silhouette and calibrated (a "
+                         "diagnostic of the stage tilt)")
+    ap.add_argument("--direct-only", action="store_true",
+                    help="a diagnostic, not the grid: render the rows without interreflections "
+                         "(the light the sphere model lacks but for the floor's bounce)")
+    args = ap.parse_args(argv)
+    rows = [r for r in ROWS if not args.only or any(s in r.name for s in args.only)]
+    if args.direct_only:
+        rows = [replace(r, name=f"{r.name} (direct only)", direct_only=True) for r in rows]
+    seeds = list(range(args.seed, args.seed + max(1, args.seeds)))
+    print(f"Generalisation: {len(rows)} stages, {args.photos} photos each, "
+          f"{args.width}×{args.height} px, {args.spp} spp, seed{'s' if len(seeds) > 1 else ''} "
+          f"{', '.join(map(str, seeds))}", file=sys.stderr)
+    by_seed = {}
+    for seed in seeds:
+        run_args = argparse.Namespace(**{**vars(args), "seed": seed})
+        results = []
+        for row in rows:
+            folder = render(row, run_args)
+            results.append(score(row, folder, args.jobs))
+            r = results[-1]
+            print(f"  {row.name} (seed {seed}): {r['error'] or 'done'} ({r['seconds']:.0f} s)",
+                  file=sys.stderr)
+        by_seed[seed] = results
+        if len(seeds) > 1:
+            print(f"\n=== seed {seed}")
+        report(results, run_args)
+    if len(seeds) > 1:
+        print_seeds(rows, by_seed)
     return 0
 
 
