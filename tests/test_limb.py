@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from sphere_scene import Scene, render, spread_lights
 
 from ffls.lights.limb import (
     MIN_PHOTOS,
@@ -14,6 +13,7 @@ from ffls.lights.limb import (
     photo_depths,
 )
 from ffls.lights.spheres import Sphere, fit_center, frame_centers, silhouette_outline
+from sphere_scene import Scene, render, spread_lights
 
 K = np.array([[700.0, 0.0, 79.5], [0.0, 700.0, 59.5], [0.0, 0.0, 1.0]])
 
