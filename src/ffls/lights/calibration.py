@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import normalize
+from ffls.conventions import StageFrame, normalize, stage_frame_from_spheres
 from ffls.display import luminance
 from ffls.lights.bounce import (
     _tangent_basis,
@@ -246,7 +246,7 @@ def calibrate_spheres(
     SpheresResult — with ``calibration`` recording photos used, the shift of each centre
     (pixels) and the median relative RMS.
     """
-    from ffls.conventions import rays_to_pixels, stage_frame_from_spheres
+    from ffls.conventions import rays_to_pixels
 
     current = spheres
     # The rejection threshold of each sphere, from its fits in these photos (before anything
@@ -382,13 +382,7 @@ def calibrate_spheres(
                 c_new - np.asarray(sph.center))) >= (MAX_MOVE - BOUND_TOL) * sph.radius)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,
                                       sph.edge_points, sil, kappa, sph.excluded))
-        # The plane's normal from `frame_centers`; the scene centre from the calibrated ones (a
-        # near light's direction is taken from it: silhouette depths moved it by millimetres,
-        # and the hand-held directions by 0.15°).
-        centers = np.array([x.center for x in new_spheres])
-        stage = stage_frame_from_spheres(frame_centers(new_spheres, rms),
-                                         centers.mean(axis=0) if stage_origin is None
-                                         else stage_origin, stage_up)
+        stage = calibrated_stage(new_spheres, rms, stage_origin, stage_up)
         current = SpheresResult(new_spheres, stage, current.shape, current.K,
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,
@@ -412,10 +406,7 @@ def calibrate_spheres(
     if use_limb:
         current.spheres = [replace(sph, limb_depth=(x[0], x[1]))
                            for sph, x in zip(current.spheres, limbs, strict=True)]
-        centers = np.array([x.center for x in current.spheres])
-        current.stage = stage_frame_from_spheres(
-            frame_centers(current.spheres, rms),
-            centers.mean(axis=0) if stage_origin is None else stage_origin, stage_up)
+        current.stage = calibrated_stage(current.spheres, rms, stage_origin, stage_up)
     fitted = [e for e in entries if e.ok]
     current.calibration = {
         "photos": len(photos), "rounds": params.calibration_rounds,
@@ -451,6 +442,17 @@ def calibrate_spheres(
     if any(failed):
         current.calibration["failed"] = failed
     return current
+
+
+def calibrated_stage(spheres: Sequence[Sphere], relative_rms: Sequence[float | None],
+                     origin: NDArray | None, up: NDArray | None) -> StageFrame:
+    """The stage frame of calibrated spheres: the plane's normal from `frame_centers`, the
+    scene centre from the calibrated centres (a near light's direction is taken from it:
+    silhouette depths moved it by millimetres, and the hand-held directions by 0.15°), unless
+    ``[stage]`` gives `origin` or `up` (camera frame)."""
+    centers = np.array([x.center for x in spheres])
+    return stage_frame_from_spheres(frame_centers(spheres, relative_rms),
+                                    centers.mean(axis=0) if origin is None else origin, up)
 
 
 def light_towards(entry, center: NDArray) -> NDArray | None:
