@@ -262,14 +262,13 @@ def calibrate_spheres(
     rms: list[float | None] = [None] * K
     used = [0] * K
     failed: list[str | None] = [None] * K
-    at_bound = [False] * K  # the refined centre stopped at the bound of its move
     steps = params.calibration_rounds * (len(photos) + K)
     step = 0
     # κ from the floor's own pixels (`floor_kappa`) when the spheres' albedo is known.
     kappa_floor: float | None = None
     floor_record: dict | None = None
     for _ in range(params.calibration_rounds):
-        at_bound = [False] * K  # of this round's refinement
+        at_bound = [False] * K  # this round's centres that stopped at the bound of their move
         pixels = fit_pixels(current, params)
         up = current.stage.axes_camera[2]
         entries = []
