@@ -14,7 +14,13 @@ import pytest
 
 from ffls.capture.manifest import load_capture
 from ffls.cli.main import main
-from ffls.conventions import angle_between_deg, direction_from_angles, normalize, rays_to_pixels
+from ffls.conventions import (
+    StageFrame,
+    angle_between_deg,
+    direction_from_angles,
+    normalize,
+    rays_to_pixels,
+)
 from ffls.lights.driver import (
     estimate_capture_lights,
     estimate_photo_light,
@@ -27,6 +33,7 @@ from ffls.lights.model import (
     LightsParams,
     distance_plausible,
     estimate_light,
+    pair_inverse_distance,
     triangulate,
 )
 from ffls.lights.spheres import Sphere, SpheresResult, footprint_from_name
@@ -181,6 +188,68 @@ def test_two_sphere_light_checked_against_the_capture_distance():
                               1.05, 0.02, 4.0)
     assert not distance_plausible(JointFit(d, 1.0, 0.01, np.ones(2), np.zeros(2),
                                            np.zeros(2)), 1.2, 0.02, 4.0)
+
+
+def test_two_close_spheres_take_their_lights_distance_from_the_capture():
+    """Two spheres 6 cm apart, 25 cm in front of the scene centre (issue 10's stage A), see a
+    light 1.2 m off, one ray 0.25° wrong (as light from the object or a neighbour leaves it):
+    their rays meet at 2.2 m, within the capture's spread of distances, and the direction at
+    the scene centre is 3.4° off.  With the capture's lights at the true distance (spread
+    0.1 m⁻¹) the distance leans on the capture's (1.35 m) and the direction comes within
+    0.4°; spheres far apart across the light keep their own distance."""
+    sc = Scene(spread=0.03, radius=0.02)
+    origin = np.array([-0.25, 0.0, 0.0])  # the scene centre, stage frame
+    spheres = _true_spheres(sc)
+    spheres.stage = StageFrame(sc.stage.points_to_camera(origin[None])[0],
+                               sc.stage.axes_camera)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    c0, c1 = sc.centers_stage[0], sc.centers_stage[1]  # (0.03, ∓0.03, 0): 6 cm apart in y
+    X = c0 + 1.0 * direction_from_angles(50, 0)  # across the pair
+    # Sphere 1 lit from a point 0.25° off its true ray, at the same distance, turned in the
+    # plane of the two rays (where it moves the point they meet at).
+    axis = normalize(np.cross(c0 - c1, X - c1))
+    to1 = X - c1
+    tilted = c1 + np.cos(np.radians(0.25)) * to1 + np.sin(np.radians(0.25)) * np.cross(axis, to1)
+    lamp = {"type": "point", "position": X, "intensity": 2.0}
+    img = render(sc, lamp, ss=4)
+    img1 = render(sc, {**lamp, "position": tilted}, ss=4)
+    v, u = np.mgrid[:sc.height, :sc.width]
+
+    def disc(k: int) -> np.ndarray:
+        cu, cv = rays_to_pixels(spheres.spheres[k].center[None], sc.K)[0]
+        r = sc.f * sc.radius / np.linalg.norm(spheres.spheres[k].center) + 2
+        return (u - cu) ** 2 + (v - cv) ** 2 <= r**2
+
+    img[disc(1)] = img1[disc(1)]
+    for k in (2, 3):
+        img[disc(k)] = 0.0
+    sat = np.zeros(img.shape[:2], bool)
+    true_w = 1.0 / float(np.linalg.norm(X - origin))
+    base = LightsParams(calibrate=False, capture_inverse_distance=(true_w, 0.1))
+    own = estimate_light(img, sat, spheres, pixels, replace(base, pair_direction_error_deg=0.0))
+    kept = estimate_light(img, sat, spheres, pixels, base)
+    assert own.ok and kept.ok and kept.extra["spheres_used"] == 2
+    err_own = angle_between_deg(own.direction, X - origin)
+    err_kept = angle_between_deg(kept.direction, X - origin)
+    assert err_own > 0.8  # what the prior is for
+    assert err_kept < 0.5 * err_own
+    true_d = 1.0 / true_w
+    assert abs(kept.extra["distance"] - true_d) < 0.5 * abs(own.extra["distance"] - true_d)
+    # The rule itself: the nearer the spheres across the light, the more the capture's.
+    d = normalize(X)
+    fit = JointFit(d, 0.5, 0.01, np.ones(2), np.zeros(2), np.zeros(2))
+    across = normalize(np.cross(d, [0.0, 0.0, 1.0]))
+    near_pair = np.array([0.03 * across, -0.03 * across])
+    far_pair = 10 * near_pair
+    along_pair = np.array([0.3 * d, -0.3 * d])
+    w_near = pair_inverse_distance(fit, near_pair, 1.0, 0.1, 0.5)
+    w_far = pair_inverse_distance(fit, far_pair, 1.0, 0.1, 0.5)
+    assert 0.5 < w_far < w_near < 1.0
+    assert w_far - 0.5 < 0.1 * (1.0 - 0.5)
+    assert w_near - 0.5 > 0.5 * (1.0 - 0.5)
+    assert pair_inverse_distance(fit, along_pair, 1.0, 0.1, 0.5) == pytest.approx(1.0, abs=1e-3)
+    assert pair_inverse_distance(fit, near_pair, 1.0, 0.1, 0.0) == pytest.approx(
+        (0.5 / 0.01**2 + 1.0 / 0.1**2) / (1 / 0.01**2 + 1 / 0.1**2))
 
 
 def _shadowing(sc, light, spheres_to_hide, radius=0.032, gap=0.085):

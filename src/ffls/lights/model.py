@@ -40,7 +40,8 @@ once per capture (`LightsParams.neighbour_gain`: 1 on a real stage, 0 in a rende
 interreflections).  A photo whose light rests on two
 spheres alone, in a capture of near lights, is checked against the distance of the capture's
 other lights (`LightsParams.capture_inverse_distance`): two rays always nearly meet, so two
-spheres cannot vouch for the point they meet at.
+spheres cannot vouch for the point they meet at; the nearer they stand across the light, the
+more its distance is the capture's (`pair_inverse_distance`).
 
 **Calibration** (`calibrate_spheres`, once per capture): the silhouettes leave each centre a few
 hundredths of a pixel off — at 20 px radius already 0.1–0.2° of light direction — so the centres
@@ -192,7 +193,12 @@ class LightsParams:
         spheres alone — two rays always nearly meet, so they cannot vouch for each other — and
         lies farther from it than `near_significance` times the combined errors is fitted
         again at that distance, and rejected if its two spheres then disagree
-        (`estimate_light`).
+        (`estimate_light`).  Otherwise its distance is the inverse-variance mean of its own
+        and the capture's (`pair_inverse_distance`).
+    pair_direction_error_deg : float — the error of one sphere's ray, in degrees, that a
+        two-sphere light's distance is given beyond its fitted standard error
+        (`pair_inverse_distance`): the shading's systematic errors (light from the object,
+        the neighbour, the floor), which the pixels' noise does not show.
     neighbour_gain : float — how much of the computed light between spheres standing close
         together (`ffls.lights.bounce.neighbour_bounce_factor`) the photos' fits add: 1 as
         computed; set by `ffls.lights.driver.capture_light_model` from the calibration, which
@@ -240,6 +246,7 @@ class LightsParams:
     jpeg_luma: bool = True
     luma_clip_code: float | None = None
     capture_inverse_distance: tuple[float, float] | None = None
+    pair_direction_error_deg: float = 0.5
     neighbour_gain: float = 1.0
 
     def key(self) -> str:
@@ -959,6 +966,13 @@ def estimate_light(
                                  per_sphere=_per_sphere(fits, stage, disagreement),
                                  saturated=total_sat)
             joint = held
+        else:
+            w_pair = pair_inverse_distance(joint, centers[idx], w_c, spread,
+                                           params.pair_direction_error_deg)
+            joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
+                              joint.direction, w_pair, joint.scales, params, kappa[idx],
+                              fit_distance=False, weights=wts_px, bounce_shapes=shapes,
+                              held_inverse_distance=w_pair, neighbour_light=neighbour)
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance
@@ -981,6 +995,50 @@ def distance_plausible(joint: JointFit, inverse_distance: float, spread: float,
     se = joint.inverse_distance_se if np.isfinite(joint.inverse_distance_se) else 0.0
     tol = significance * float(np.hypot(se, spread))
     return abs(joint.inverse_distance - inverse_distance) <= tol
+
+
+def pair_inverse_distance(joint: JointFit, centers: NDArray, inverse_distance: float,
+                          spread: float, direction_error_deg: float) -> float:
+    """A two-sphere light's inverse distance from the scene centre: the inverse-variance mean
+    of its own fit and the capture's lights (1/capture units).
+
+    Two rays meet wherever they are aimed, so the fitted point is as good as the rays' angle
+    of parallax allows: with each ray off by σ (radians), the inverse distance is off by about
+    √2 σ / b⊥, b⊥ the spheres' baseline across the light.  Issue 10's stage A has its two
+    front spheres 6.5 cm apart: a light behind the back pair rests on them alone, and rays
+    off by 0.8° and 1.2° from the fitted point put it at 1.16 m for 1.54 m — 1.9° of
+    direction at the scene centre (24 photos, seed 4; 0.46° so).  The fit's own standard
+    error (the pixels' noise, 0.05 m⁻¹ there) misses that; `direction_error_deg` adds it in
+    quadrature (0.5° by default: the largest per-photo errors of the generalisation grid's
+    rows are 0.2–0.5°).  The capture's lights (median `inverse_distance`, robust `spread` of
+    the photos fitted with three spheres or more) are the prior.  A long baseline keeps the
+    photo's own distance (0.46 m across the light: moved by 1–5 %); a short one leans on the
+    capture's.
+
+    Parameters
+    ----------
+    joint : JointFit — the two spheres' joint fit (distance free).
+    centers : (2, 3) — their centres, camera frame.
+    inverse_distance, spread : the capture's lights (`LightsParams.capture_inverse_distance`).
+    direction_error_deg : float — σ (`LightsParams.pair_direction_error_deg`).
+
+    Returns
+    -------
+    float — the inverse distance to hold the photo's light at.
+    """
+    d = normalize(np.asarray(joint.direction, dtype=np.float64))
+    b = np.asarray(centers[0], dtype=np.float64) - np.asarray(centers[1], dtype=np.float64)
+    across = float(np.linalg.norm(b - (b @ d) * d))
+    se = joint.inverse_distance_se if np.isfinite(joint.inverse_distance_se) else 0.0
+    own = float(np.hypot(se, np.sqrt(2.0) * np.radians(direction_error_deg)
+                         / max(across, 1e-12)))
+    if not own > 0:
+        return float(joint.inverse_distance)  # an exact fit (no error given)
+    if not spread > 0:
+        return float(inverse_distance)  # every light of the capture at one distance
+    w_own, w_capture = own**-2, spread**-2
+    return float((w_own * joint.inverse_distance + w_capture * inverse_distance)
+                 / (w_own + w_capture))
 
 
 def _glossy_fits(lum: NDArray, sat: NDArray, spheres: SpheresResult, fits: list[SphereFit],
