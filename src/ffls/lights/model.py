@@ -943,11 +943,16 @@ def estimate_light(
                           neighbour_light=neighbour)
     if fit_distance and len(idx) == 2 and params.capture_inverse_distance is not None:
         w_c, spread = params.capture_inverse_distance
-        if not distance_plausible(joint, w_c, spread, params.near_significance):
-            held = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
-                             joint.direction, w_c, joint.scales, params, kappa[idx],
+
+        def held_at(w: float) -> JointFit:
+            """The two spheres' light fitted again with its inverse distance held at w."""
+            return fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
+                             joint.direction, w, joint.scales, params, kappa[idx],
                              fit_distance=False, weights=wts_px, bounce_shapes=shapes,
-                             held_inverse_distance=w_c, neighbour_light=neighbour)
+                             held_inverse_distance=w, neighbour_light=neighbour)
+
+        if not distance_plausible(joint, w_c, spread, params.near_significance):
+            held = held_at(w_c)
             X = O + held.direction / w_c
             dis = angle_between_deg(D, normalize(X[None] - centers[idx]))
             disagreement[idx] = dis
@@ -967,12 +972,8 @@ def estimate_light(
                                  saturated=total_sat)
             joint = held
         else:
-            w_pair = pair_inverse_distance(joint, centers[idx], w_c, spread,
-                                           params.pair_direction_error_deg)
-            joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
-                              joint.direction, w_pair, joint.scales, params, kappa[idx],
-                              fit_distance=False, weights=wts_px, bounce_shapes=shapes,
-                              held_inverse_distance=w_pair, neighbour_light=neighbour)
+            joint = held_at(pair_inverse_distance(joint, centers[idx], w_c, spread,
+                                                  params.pair_direction_error_deg))
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance
