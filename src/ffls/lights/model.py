@@ -1013,8 +1013,8 @@ def pair_inverse_distance(joint: JointFit, centers: NDArray, inverse_distance: f
     quadrature (0.5° by default: the largest per-photo errors of the generalisation grid's
     rows are 0.2–0.5°).  The capture's lights (median `inverse_distance`, robust `spread` of
     the photos fitted with three spheres or more) are the prior.  A long baseline keeps the
-    photo's own distance (0.46 m across the light: moved by 1–5 %); a short one leans on the
-    capture's.
+    photo's own distance (0.46 m across the light: moved by a few per cent); a short one
+    leans on the capture's.
 
     Parameters
     ----------
