@@ -376,7 +376,8 @@ def calibrate_spheres(
             if gain is not None and np.isfinite(gain):
                 gains[k] = gain
             # Stopped at the bound of its move (half a radius along a camera axis): the
-            # shading's cost had its minimum beyond it, and the depth is no measurement.
+            # shading's cost had its minimum beyond it — light the model lacks (the object's)
+            # pulling it, or a silhouette start a radius off — and the depth is no measurement.
             at_bound[k] = bool(params.calibrate_depth and np.max(np.abs(
                 c_new - np.asarray(sph.center))) >= (MAX_MOVE - BOUND_TOL) * sph.radius)
             new_spheres.append(Sphere(c_new, sph.radius, sph.circle_px, sph.edge_residual_px,

@@ -898,9 +898,11 @@ def frame_centers(spheres: Sequence[Sphere],
     When every sphere also carries its depth from the silhouettes photo by photo at l·v = 0
     (``limb_depth``, `ffls.lights.limb`; the calibration sets it when the shading left a depth
     at the bound of its move), the plane takes the mean of that depth and the one above.  At
-    the bound the shading's depth is no measurement — on issue 10's stage A its cost's minimum
-    lies beyond the bound even when started at the truth — and the limb depths' own errors
-    (edge biases of a few hundredths of a pixel) are independent of it.  All spheres or none:
+    the bound the shading's depth is no measurement: on issue 10's stage A the object's light,
+    which the model lacks, pulls the front spheres' depths there even when started at the
+    truth (without the object the bound only clips a silhouette start a radius off;
+    `docs/benchmarks.md`, stop 12), and the limb depths' own errors (edge biases of a few
+    hundredths of a pixel) are independent of it.  All spheres or none:
     the limb depths share a bias of their own, and a plane through depths of both kinds would
     tilt by the difference.  The light fits keep the calibrated centres.
 
