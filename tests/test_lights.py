@@ -36,6 +36,7 @@ from ffls.lights.model import (
     pair_inverse_distance,
     triangulate,
 )
+from ffls.lights.robust import sphere_weights
 from ffls.lights.spheres import Sphere, SpheresResult, footprint_from_name
 from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
@@ -273,6 +274,45 @@ def test_a_shadowed_sphere_is_dropped_and_the_others_still_agree():
         dropped = e.per_sphere[2]
         assert not dropped["used"] and dropped["reason"]
         assert angle_between_deg(e.direction, light["direction"]) < 0.05
+
+
+def test_a_sphere_shadowed_across_its_crescent_weighs_less_in_the_joint_fit():
+    """A grazing light (80° from the zenith) and a soft object shadow across part of one
+    sphere's lit crescent: that sphere's residual is six times the others' but under the
+    capture's poor-fit threshold (5 %, as a real capture measures), so it is kept.  Counted
+    by its pixels, it turns the photo's light 0.35°; weighed by its excess residual
+    (`sphere_weights`), the light comes within 0.1°.  Unshadowed, every weight stays 1."""
+    sc = Scene()
+    spheres = SpheresResult([Sphere(c, sc.radius, (0, 0, 0), 0.0, 0, None, 0.0)
+                             for c in sc.centers_camera], sc.stage, (sc.height, sc.width),
+                            sc.K, np.zeros(5), calibration={"rms_threshold": [0.05] * 4})
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    light = directional(80, 180)
+    d = np.asarray(light["direction"], float)
+    clean = render(sc, light, ss=3)
+    rng = np.random.default_rng(0)
+    noise = 0.01 * float(np.percentile(clean, 99)) * rng.normal(0, 1, clean.shape[:2])[..., None]
+    side = normalize(np.cross(d, [0.0, 0.0, 1.0]))
+    caster = (sc.centers_stage[2] + 0.07 * d + 0.01 * side, 0.02)
+    img = render(sc, dict(light, shadow_casters=[caster]), ss=3) + noise
+    sat = np.zeros(img.shape[:2], bool)
+    weighed = LightsParams(calibrate=False)
+    by_pixels = estimate_light(img, sat, spheres, pixels,
+                               replace(weighed, sphere_weight_ratio=None))
+    e = estimate_light(img, sat, spheres, pixels, weighed)
+    assert by_pixels.ok and e.ok and e.per_sphere[2]["used"]
+    assert angle_between_deg(by_pixels.direction, d) > 0.25  # what the weights are for
+    assert angle_between_deg(e.direction, d) < 0.1
+    assert e.per_sphere[2]["joint_weight"] < 0.3
+    assert all(e.per_sphere[k]["joint_weight"] == 1.0 for k in (0, 1, 3))
+    e = estimate_light(clean + noise, sat, spheres, pixels, weighed)
+    assert [p["joint_weight"] for p in e.per_sphere] == [1.0] * 4
+    assert angle_between_deg(e.direction, d) < 0.1
+    # The rule: within twice the median, 1; beyond, the inverse square of the excess.
+    w = sphere_weights(np.array([0.01, 0.012, 0.019, 0.05, np.nan]), 2.0)
+    m = np.median([0.01, 0.012, 0.019, 0.05])
+    np.testing.assert_allclose(w, [1.0, 1.0, 1.0, (2 * m / 0.05) ** 2, 1.0])
+    assert np.all(sphere_weights(np.array([0.01, 0.05]), None) == 1.0)
 
 
 def test_too_few_good_spheres_rejects_the_photo_with_a_reason():

@@ -50,9 +50,11 @@ photo's light free (`refine_center`).
 
 Spheres whose fit is poor (a shadow of the object, an occlusion, saturation) or whose ray
 disagrees with the others are dropped; a photo with too few good spheres is rejected with the
-reason, as is a photo that cannot be read.  Everything here is a pure function of arrays except
-`prepare_spheres`, `estimate_photo_light` and `estimate_capture_lights`, which read photos
-through `ffls.imaging.linear.load_radiance` and keep caches.
+reason, as is a photo that cannot be read.  A sphere kept with a residual well above the
+others' in its photo weighs less in the joint fit (`ffls.lights.robust.sphere_weights`).
+Everything here is a pure function of arrays except `prepare_spheres`, `estimate_photo_light`
+and `estimate_capture_lights`, which read photos through `ffls.imaging.linear.load_radiance`
+and keep caches.
 """
 
 from __future__ import annotations
@@ -76,15 +78,16 @@ from ffls.lights.lightsfile import (
     LightEntry,
 )
 from ffls.lights.lsq import levenberg_marquardt
-from ffls.lights.robust import direction_se, rms_limits, robust_fit
+from ffls.lights.robust import direction_se, rms_limits, robust_fit, sphere_weights
 from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
 
 FloatArray = NDArray[np.float64]
 
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
 # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means;
-# 6: a two-sphere near light checked against the capture's distance; neighbouring spheres
-LIGHTS_VERSION = 6
+# 6: a two-sphere near light checked against the capture's distance; neighbouring spheres;
+# 7: a sphere that fits clearly worse than the others weighs less in the joint fit
+LIGHTS_VERSION = 7
 
 
 @dataclass(frozen=True)
@@ -199,6 +202,10 @@ class LightsParams:
         two-sphere light's distance is given beyond its fitted standard error
         (`pair_inverse_distance`): the shading's systematic errors (light from the object,
         the neighbour, the floor), which the pixels' noise does not show.
+    sphere_weight_ratio : float or None — in a photo's joint fit, a sphere whose own fit's
+        relative RMS exceeds this many times the photo's median over the spheres used weighs
+        by the inverse square of the excess (`ffls.lights.robust.sphere_weights`); None: every
+        sphere by its pixels alone.
     neighbour_gain : float — how much of the computed light between spheres standing close
         together (`ffls.lights.bounce.neighbour_bounce_factor`) the photos' fits add: 1 as
         computed; set by `ffls.lights.driver.capture_light_model` from the calibration, which
@@ -247,6 +254,7 @@ class LightsParams:
     luma_clip_code: float | None = None
     capture_inverse_distance: tuple[float, float] | None = None
     pair_direction_error_deg: float = 0.5
+    sphere_weight_ratio: float | None = 2.0
     neighbour_gain: float = 1.0
 
     def key(self) -> str:
@@ -924,6 +932,13 @@ def estimate_light(
 
     fit_distance = params.near and len(idx) >= 2
     wts_px = sub([f.weights for f in fits]) if params.robust else None
+    # A sphere whose own fit is clearly worse than the others' in this photo (a shadow across
+    # its crescent) weighs less in the joint fit (`sphere_weights`).
+    weight_k = sphere_weights(np.array([fits[i].relative_rms for i in idx]),
+                              params.sphere_weight_ratio)
+    if np.any(weight_k < 1.0):
+        wts_px = [(np.ones(len(values[i])) if wp is None else np.asarray(wp, np.float64)) * wk
+                  for wp, wk, i in zip(wts_px or [None] * len(idx), weight_k, idx, strict=True)]
     # The light the spheres throw on each other, and their shadows on each other (none on most
     # stages: they stand apart).
     neighbour, shadowed = neighbour_light_shapes(pixels, centers, radii, O, d0, w0,
@@ -977,8 +992,11 @@ def estimate_light(
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance
-    return _entry(image, stage, joint.direction, position, joint.scales, params, fits,
-                  disagreement, centers, idx, total_sat, joint.relative_rms)
+    entry = _entry(image, stage, joint.direction, position, joint.scales, params, fits,
+                   disagreement, centers, idx, total_sat, joint.relative_rms)
+    for i, wk in zip(idx, weight_k, strict=True):
+        entry.per_sphere[i]["joint_weight"] = float(wk)
+    return entry
 
 
 def _with_shadows(saturated: Sequence[NDArray], shadowed: Sequence[NDArray | None]

@@ -4,7 +4,9 @@ squares, the directions' standard errors, and the poor-fit threshold measured on
 A real sphere is not the renderer's Lambertian one — a little gloss, dust, albedo variations,
 ambient light, JPEG noise; its highlight, a scratch or a shadow edge must drop out of the fit
 (`robust_fit`), and what counts as a poor fit must come from the capture's own residuals
-(`residual_thresholds`), not from a share set on renders.  Used by `ffls.lights.model`.
+(`residual_thresholds`), not from a share set on renders; a sphere that fits clearly worse than
+the others in a photo weighs less in their joint fit (`sphere_weights`).  Used by
+`ffls.lights.model`.
 """
 
 from __future__ import annotations
@@ -156,3 +158,38 @@ def rms_limits(spheres: SpheresResult, params: LightsParams) -> tuple[FloatArray
                 limits[k] = float(v)
                 known[k] = True
     return limits, known
+
+
+def sphere_weights(relative_rms: NDArray, ratio: float | None) -> FloatArray:
+    """Per-sphere weights of a photo's joint fit from each sphere's own residual.
+
+    Every sphere's pixels count alike while its own fit's relative RMS rₖ stays within
+    `ratio` times the photo's median m over the spheres used; beyond, the sphere weighs by the
+    inverse variance of its excess, wₖ = (ratio · m / rₖ)².  Why: an object's shadow across
+    part of a sphere's lit crescent, too soft or too wide for the biweight to cut and too
+    small to make the fit poor (a grazing light: 16 % of one sphere shadowed, its RMS three
+    times the others'), turns that sphere's light by a degree, and a sphere with many lit
+    pixels then pulls the photo's light along (feasible weighted least squares, with the
+    residual variance estimated per sphere; Carroll & Ruppert 1988, ch. 3).  Within the
+    ratio, the spheres' RMS differ by their pixel counts and noise alone (clean spheres of
+    one photo: up to about twice each other), and weighting by it would trade the median
+    error for the worst.
+
+    Parameters
+    ----------
+    relative_rms : (K,) float — rₖ, each sphere's own fit's RMS / its scale (NaN: unknown).
+    ratio : float or None — None: every weight 1.
+
+    Returns
+    -------
+    (K,) float in (0, 1].
+    """
+    r = np.asarray(relative_rms, dtype=np.float64)
+    w = np.ones(len(r))
+    finite = np.isfinite(r) & (r > 0)
+    if ratio is None or finite.sum() < 2:
+        return w
+    limit = float(ratio) * float(np.median(r[finite]))
+    over = finite & (r > limit)
+    w[over] = (limit / r[over]) ** 2
+    return w
