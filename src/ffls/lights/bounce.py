@@ -399,7 +399,7 @@ def neighbour_light_shapes(
     Returns
     -------
     light : per sphere (Mₖ,) float — the light the neighbours send each pixel, per unit of
-        the sphere's own direct scale: the shape `ffls.lights.model.fit_joint` adds to its
+        the sphere's own direct scale: the shape `ffls.lights.joint.fit_joint` adds to its
         model (``neighbour_light``); the neighbours' albedo is `albedo`
         (``LightsParams.sphere_albedo``).
     shadowed : per sphere (Mₖ,) bool — pixels a neighbour hides from the light

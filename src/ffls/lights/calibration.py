@@ -28,12 +28,12 @@ from ffls.lights.glossy import sphere_kinds
 from ffls.lights.limb import limb_intercept, photo_depths
 from ffls.lights.model import (
     FloatArray,
-    LightsParams,
     _rejected,
     estimate_light,
     fit_pixels,
     fit_sphere_light,
 )
+from ffls.lights.params import LightsParams
 from ffls.lights.robust import residual_thresholds
 from ffls.lights.spheres import (
     Sphere,

@@ -619,7 +619,8 @@ def screen_spheres(
     -------
     SpheresResult — the spheres that pass, candidates updated with the evidence.
     """
-    from ffls.lights.model import LightsParams, estimate_light, fit_pixels
+    from ffls.lights.model import estimate_light, fit_pixels
+    from ffls.lights.params import LightsParams
     from ffls.lights.robust import residual_thresholds
 
     params = params or LightsParams()

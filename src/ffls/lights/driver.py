@@ -39,13 +39,12 @@ from ffls.lights.lightsfile import (
 )
 from ffls.lights.limb import outline_ring_pixels
 from ffls.lights.model import (
-    LIGHTS_VERSION,
-    LightsParams,
     _rejected,
     estimate_light,
     fit_pixels,
     size_mismatch,
 )
+from ffls.lights.params import LIGHTS_VERSION, LightsParams
 from ffls.lights.spheres import (
     ONE_RAY_FROM_PX,
     SpherePixels,

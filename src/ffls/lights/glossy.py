@@ -25,7 +25,7 @@ The highlight's centre is found to a fraction of a pixel:
   best (`choose_consistent`).
 
 Two or more glossy spheres see a near light from different points P: their reflected rays meet at
-the light (`ffls.lights.model.triangulate`).  The angular standard error of a direction is
+the light (`ffls.lights.joint.triangulate`).  The angular standard error of a direction is
 2 σ_px / (r_px (N·V)³), σ_px the highlight centre's error in pixels: a normal error δ/r turns the
 reflected ray by twice as much, and towards the rim the error grows faster (`highlight_sigma`).
 A glossy sphere carries no irradiance (its highlight's brightness depends on its unknown specular

@@ -11,15 +11,12 @@ the others in a photo weighs less in their joint fit (`sphere_weights`).  Used b
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
 from ffls.lights.lsq import levenberg_marquardt
+from ffls.lights.params import LightsParams
 from ffls.lights.spheres import SpheresResult
-
-LightsParams = Any  # ffls.lights.model.LightsParams (which imports this module)
 
 FloatArray = NDArray[np.float64]
 
