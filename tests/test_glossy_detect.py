@@ -70,6 +70,37 @@ def test_highlights_and_shadows_pin_the_centres(capture):
     assert np.max(np.abs(np.linalg.norm(got, axis=1) - np.linalg.norm(true, axis=1))) < 0.002
 
 
+def test_a_far_start_is_spent_by_fitting_again_about_the_first_result(capture):
+    # The fit's weak prior holds each centre near its start.  Started 8 px across and 4 cm too
+    # deep (a glossy disc found well off its outline), one fit keeps a little of that start in
+    # its depths; fitted again about its own result (the default), it ends where a close start
+    # ends, whatever the start.
+    _, _, stack = capture
+    true = SCENE.centers_camera
+
+    def start(off_px: float, deeper: float) -> np.ndarray:
+        rng = np.random.default_rng(4)
+        out = []
+        for c in true:
+            d = rng.normal(size=2)
+            uv = rays_to_pixels(c[None], SCENE.K)[0] + off_px * d / np.linalg.norm(d)
+            out.append(pixels_to_rays(uv[None], SCENE.K)[0] * (np.linalg.norm(c) + deeper))
+        return np.array(out)
+
+    near, far = start(1.5, 0.02), start(8.0, 0.04)
+    once, info_once = refine_glossy_centres(stack, far, SCENE.radius, SCENE.K, restarts=0)
+    again, info = refine_glossy_centres(stack, far, SCENE.radius, SCENE.K)
+    close, _ = refine_glossy_centres(stack, near, SCENE.radius, SCENE.K)
+    assert "refused" not in info and "refused" not in info_once
+
+    def depth_error(c: np.ndarray) -> float:
+        return float(np.max(np.abs(np.linalg.norm(c, axis=1) - np.linalg.norm(true, axis=1))))
+
+    assert depth_error(once) > depth_error(again) + 1e-4
+    assert np.max(np.linalg.norm(again - close, axis=1)) < 5e-5
+    assert min(info["moved_px"]) > 6.0  # counted from the given start
+
+
 def test_glossy_spheres_found_without_hints_give_the_light_within_half_a_degree(capture):
     folder, truth, _ = capture
     data = estimate_capture_lights(load_capture(folder), jobs=1, use_cache=False)

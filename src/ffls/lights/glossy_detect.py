@@ -50,6 +50,11 @@ PEAK_SUPPORT = 0.1
 # A candidate is a glossy sphere when it holds exactly one peak in at least this share of the
 # photos that have any peak in the best candidate.
 HIGHLIGHT_SHARE = 0.5
+# Every Hough circle is also refined from a start this many times its radius: a chrome sphere
+# whose upper half mirrors the floor shows the Hough transform an inner ring (its lower half's
+# reflection of the dark room: 17.8 px on a 25 px sphere), and outside that ring lie the rim
+# highlights by which it is judged.  Overlapping candidates keep the best-scored.
+GROW_START = 1.3
 # A candidate's outline must be seen (`edge_support`) in at least this share of what the best
 # candidate's is; a step of this many natural-log units across it counts as seen (×1.35).
 EDGE_SHARE = 0.5
@@ -152,7 +157,8 @@ def glossy_candidates(
 ) -> tuple[list[tuple[tuple[float, float, float], float, str | None]], FloatArray, FloatArray]:
     """Candidate glossy spheres of a capture, best first, each with the reason it is not one.
 
-    Circles come from Hough on `log_max_image` (refined to its sub-pixel edges); each is
+    Circles come from Hough on `log_max_image` (refined to its sub-pixel edges, from the Hough
+    radius and from `GROW_START` times it); each is
     scored by its *highlight share*: the share of the photos with a peak anywhere (in the
     candidates) in which it holds exactly one `highlight_peaks` peak inside 0.95 of its radius.
     A glossy sphere holds one in nearly every photo; the floor holds none; a circle around two
@@ -177,14 +183,19 @@ def glossy_candidates(
     logmax = log_max_image(stack)
     peaks = [highlight_peaks(stack[j])[0] for j in range(n)]
     circles = []
-    for c in _hough(logmax, min_radius, max_radius):
-        rc = refine_circle(logmax, c)
-        # The refined circle when it stays near the Hough one (a glossy outline is weak).
-        if rc is not None and np.hypot(rc[0] - c[0], rc[1] - c[1]) < 0.25 * c[2] \
-                and abs(rc[2] - c[2]) < 0.25 * c[2]:
-            c = rc
-        if min_radius <= c[2] <= max_radius:
-            circles.append(c)
+    for hough in _hough(logmax, min_radius, max_radius):
+        for grow in (1.0, GROW_START):
+            c = (hough[0], hough[1], grow * hough[2])
+            rc = refine_circle(logmax, c)
+            # The refined circle when it stays near its start (a glossy outline is weak); the
+            # larger start only when its refinement holds.
+            if rc is not None and np.hypot(rc[0] - c[0], rc[1] - c[1]) < 0.25 * c[2] \
+                    and abs(rc[2] - c[2]) < 0.25 * c[2]:
+                c = rc
+            elif grow != 1.0:
+                continue
+            if min_radius <= c[2] <= max_radius:
+                circles.append(c)
     pooled = np.concatenate(peaks) if peaks else np.zeros((0, 2))
     if not circles:
         return [], logmax, pooled
@@ -333,6 +344,44 @@ def _observed_highlights(stack: NDArray, centers: FloatArray, radius: float, K: 
 
 
 def refine_glossy_centres(
+    stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
+    distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
+    restarts: int = 1,
+) -> tuple[FloatArray, dict]:
+    """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows
+    (`fit_glossy_centres`), then fitted again `restarts` times about the centres found.
+
+    Why again: the fit's weak prior holds each centre near where it starts, and a glossy
+    silhouette can start 5–10 px off (24 photos of the generalisation grid's glossy stage: a
+    chrome disc found 5 px wide of its radius); held there, the four centres ended +0.3 to
+    +1.0 mm too deep and the lights 0.1–0.2° off.  Started from its own result, the prior no
+    longer pulls away from what the highlights and shadows say (every depth within 0.3 mm).
+    A restart that is refused leaves the first fit's centres.  ``moved_px`` counts from
+    `centers`.
+    """
+    C0 = np.array(centers, dtype=np.float64)
+    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view)
+    for _ in range(restarts):
+        if "refused" in info:
+            break
+        again, info_again = fit_glossy_centres(stack, C, radius, K, distortion, rounds,
+                                               min_cos_view)
+        if "refused" in info_again:
+            break
+        C, info = again, info_again
+    if "moved_px" in info:
+        focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
+        info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
+    return C, info
+
+
+def _moved_px(c: FloatArray, c0: FloatArray, focal: float) -> float:
+    """How far a centre moved from c0 across the line of sight, in pixels."""
+    return float(focal * np.linalg.norm(np.cross(c - c0, c0 / np.linalg.norm(c0)))
+                 / np.linalg.norm(c0))
+
+
+def fit_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
 ) -> tuple[FloatArray, dict]:
@@ -487,8 +536,7 @@ def refine_glossy_centres(
                 highlight_rms=h_rms,
                 shadow_rms_px=float(np.sqrt(np.median(s_res ** 2)) * SHADOW_SIGMA_PX)
                 if len(s_res) else None,
-                moved_px=[float(focal * np.linalg.norm(np.cross(c - c0, c0 / np.linalg.norm(c0)))
-                                / np.linalg.norm(c0)) for c, c0 in zip(C, C0, strict=True)])
+                moved_px=[_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)])
     if len(sh_rays) < 20 * k_n:
         info["refused"] = f"too few shadow edge points ({len(sh_rays)}) to pin the centres"
         return C0, info
