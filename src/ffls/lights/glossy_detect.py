@@ -183,9 +183,17 @@ def glossy_candidates(
     logmax = log_max_image(stack)
     peaks = [highlight_peaks(stack[j])[0] for j in range(n)]
     circles = []
+    grown: list[tuple[float, float, float]] = []  # the larger starts already refined
     for hough in _hough(logmax, min_radius, max_radius):
         for grow in (1.0, GROW_START):
             c = (hough[0], hough[1], grow * hough[2])
+            if grow != 1.0:
+                # The Hough attempts find most circles several times over: one larger start
+                # for each (a refinement costs as much as the rest of the detection).
+                if any(np.hypot(c[0] - g[0], c[1] - g[1]) < 0.1 * g[2]
+                       and abs(c[2] - g[2]) < 0.1 * g[2] for g in grown):
+                    continue
+                grown.append(c)
             rc = refine_circle(logmax, c)
             # The refined circle when it stays near its start (a glossy outline is weak); the
             # larger start only when its refinement holds.
