@@ -183,27 +183,27 @@ def glossy_candidates(
     logmax = log_max_image(stack)
     peaks = [highlight_peaks(stack[j])[0] for j in range(n)]
     circles = []
+    def refined_near(c):
+        """The circle refined from start c when it stays near it (a glossy outline is
+        weak), else None."""
+        rc = refine_circle(logmax, c)
+        if rc is not None and np.hypot(rc[0] - c[0], rc[1] - c[1]) < 0.25 * c[2] \
+                and abs(rc[2] - c[2]) < 0.25 * c[2]:
+            return rc
+        return None
+
     grown: list[tuple[float, float, float]] = []  # the larger starts already refined
     for hough in _hough(logmax, min_radius, max_radius):
-        for grow in (1.0, GROW_START):
-            c = (hough[0], hough[1], grow * hough[2])
-            if grow != 1.0:
-                # The Hough attempts find most circles several times over: one larger start
-                # for each (a refinement costs as much as the rest of the detection).
-                if any(np.hypot(c[0] - g[0], c[1] - g[1]) < 0.1 * g[2]
-                       and abs(c[2] - g[2]) < 0.1 * g[2] for g in grown):
-                    continue
-                grown.append(c)
-            rc = refine_circle(logmax, c)
-            # The refined circle when it stays near its start (a glossy outline is weak); the
-            # larger start only when its refinement holds.
-            if rc is not None and np.hypot(rc[0] - c[0], rc[1] - c[1]) < 0.25 * c[2] \
-                    and abs(rc[2] - c[2]) < 0.25 * c[2]:
-                c = rc
-            elif grow != 1.0:
-                continue
-            if min_radius <= c[2] <= max_radius:
-                circles.append(c)
+        starts = [refined_near(hough) or hough]
+        big = (hough[0], hough[1], GROW_START * hough[2])
+        # The Hough attempts find most circles several times over: one larger start for each
+        # (a refinement costs as much as the rest of the detection); it counts only when its
+        # refinement holds.
+        if not any(np.hypot(big[0] - g[0], big[1] - g[1]) < 0.1 * g[2]
+                   and abs(big[2] - g[2]) < 0.1 * g[2] for g in grown):
+            grown.append(big)
+            starts.append(refined_near(big))
+        circles.extend(c for c in starts if c is not None and min_radius <= c[2] <= max_radius)
     pooled = np.concatenate(peaks) if peaks else np.zeros((0, 2))
     if not circles:
         return [], logmax, pooled

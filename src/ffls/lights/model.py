@@ -432,29 +432,26 @@ def estimate_light(
                                                  params.neighbour_gain * params.sphere_albedo)
     neighbour = sub(neighbour)
     sats = _with_shadows(sats, shadowed)
-    joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d0, w0, s0,
-                      params, kappa[idx], fit_distance=fit_distance, weights=wts_px,
-                      bounce_shapes=shapes, neighbour_light=neighbour)
+
+    def fit(d: FloatArray, w: float, scales: FloatArray, free_distance: bool,
+            held: float = 0.0) -> JointFit:
+        """The spheres' joint light from (d, w, scales); `held`: the inverse distance kept
+        when the distance is not free."""
+        return fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up, d, w, scales,
+                         params, kappa[idx], fit_distance=free_distance, weights=wts_px,
+                         bounce_shapes=shapes, held_inverse_distance=held,
+                         neighbour_light=neighbour)
+
+    joint = fit(d0, w0, s0, fit_distance)
     stage_radius = float(np.max(np.linalg.norm(centers - O, axis=1)))
     if fit_distance and not (joint.inverse_distance > params.near_significance
                              * joint.inverse_distance_se
                              and joint.inverse_distance * params.far_factor * stage_radius > 1):
-        joint = fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
-                          joint.direction, 0.0, joint.scales, params, kappa[idx],
-                          fit_distance=False, weights=wts_px, bounce_shapes=shapes,
-                          neighbour_light=neighbour)
+        joint = fit(joint.direction, 0.0, joint.scales, False)
     if fit_distance and len(idx) == 2 and params.capture_inverse_distance is not None:
         w_c, spread = params.capture_inverse_distance
-
-        def held_at(w: float) -> JointFit:
-            """The two spheres' light fitted again with its inverse distance held at w."""
-            return fit_joint(sub(values), sub(sats), sub(pixels), centers[idx], O, up,
-                             joint.direction, w, joint.scales, params, kappa[idx],
-                             fit_distance=False, weights=wts_px, bounce_shapes=shapes,
-                             held_inverse_distance=w, neighbour_light=neighbour)
-
         if not distance_plausible(joint, w_c, spread, params.near_significance):
-            held = held_at(w_c)
+            held = fit(joint.direction, w_c, joint.scales, False, w_c)
             X = O + held.direction / w_c
             dis = angle_between_deg(D, normalize(X[None] - centers[idx]))
             disagreement[idx] = dis
@@ -474,8 +471,9 @@ def estimate_light(
                                  saturated=total_sat)
             joint = held
         else:
-            joint = held_at(pair_inverse_distance(joint, centers[idx], w_c, spread,
-                                                  params.pair_direction_error_deg))
+            w_pair = pair_inverse_distance(joint, centers[idx], w_c, spread,
+                                           params.pair_direction_error_deg)
+            joint = fit(joint.direction, w_pair, joint.scales, False, w_pair)
     position = None
     if joint.inverse_distance > 0:
         position = O + joint.direction / joint.inverse_distance
