@@ -15,16 +15,12 @@ from ffls.capture.manifest import load_capture
 from ffls.conventions import angle_between_deg, rays_to_pixels
 from ffls.display import luminance
 from ffls.errors import ManifestError
-from ffls.lights.detect import (
-    TopK,
-    coplanar_evidence,
-    detect_spheres,
-    limit_spheres,
-    screen_spheres,
-)
+from ffls.lights.detect import detect_spheres
 from ffls.lights.driver import guard_entry, prepare_spheres, reject_diverged
+from ffls.lights.evidence import coplanar_evidence, limit_spheres, screen_spheres
 from ffls.lights.lightsfile import LightEntry
 from ffls.lights.model import LightsParams
+from ffls.lights.percentile import TopK
 from ffls.lights.spheres import Sphere
 from sphere_scene import (
     DECOY_RAISED,
@@ -239,7 +235,8 @@ def test_the_read_pixels_cover_a_sphere_moved_by_a_pixel():
     # sphere is anchored to the image, and the read set has a margin, so every pixel the moved
     # sphere needs was read (an unread one would be taken for a black pixel).
     from ffls.conventions import stage_frame_from_spheres
-    from ffls.lights.spheres import SpheresResult, sphere_pixels, sphere_read_pixels
+    from ffls.lights.sphere_pixels import sphere_pixels, sphere_read_pixels
+    from ffls.lights.spheres import SpheresResult
 
     K = np.array([[7000.0, 0, 1999.5], [0, 7000.0, 1499.5], [0, 0, 1]])
     for radius in (0.06, 0.01):  # thinned (one ray per pixel) and full
@@ -313,7 +310,7 @@ def test_the_spheres_size_window_holds_the_cleanest_or_the_largest_disc():
     object (the grid's "floor albedo 0.3", seed 1): the window of the largest disc keeps them.
     With one sphere, the cleanest and largest disc outranks two smaller round things that
     outnumber it."""
-    from ffls.lights.detect import _screen_discs
+    from ffls.lights.candidates import _screen_discs
 
     floor = [(0.651, (197.0, 142.0, 5.5)), (0.636, (53.0, 237.0, 35.4)),
              (0.635, (345.0, 237.0, 35.4)), (0.632, (94.0, 86.0, 25.3)),

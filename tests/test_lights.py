@@ -27,11 +27,12 @@ from ffls.lights.driver import (
     params_for_capture,
     prepare_spheres,
 )
+from ffls.lights.footprint import footprint_from_name
 from ffls.lights.joint import JointFit, distance_plausible, pair_inverse_distance, triangulate
 from ffls.lights.lightsfile import read_lights
 from ffls.lights.model import LightsParams, estimate_light
 from ffls.lights.robust import sphere_weights
-from ffls.lights.spheres import Sphere, SpheresResult, footprint_from_name
+from ffls.lights.spheres import Sphere, SpheresResult
 from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
 FLOOR = 0.03

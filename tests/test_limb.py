@@ -12,7 +12,8 @@ from ffls.lights.limb import (
     outline_ring_pixels,
     photo_depths,
 )
-from ffls.lights.spheres import Sphere, fit_center, frame_centers, silhouette_outline
+from ffls.lights.silhouette import silhouette_outline
+from ffls.lights.spheres import Sphere, fit_center, frame_centers
 from sphere_scene import Scene, render, spread_lights
 
 K = np.array([[700.0, 0.0, 79.5], [0.0, 700.0, 59.5], [0.0, 0.0, 1.0]])

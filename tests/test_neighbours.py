@@ -78,8 +78,9 @@ def test_fits_read_the_light_of_close_neighbours_as_the_renderer_draws_it():
     the true centres give the light within 0.03–0.08° (the first-order model at the pixels' mean
     normals, the shadows' margin); without it (gain 0) 0.11–0.45°."""
     from ffls.conventions import angle_between_deg
+    from ffls.lights.footprint import footprint_from_name
     from ffls.lights.model import LightsParams, estimate_light
-    from ffls.lights.spheres import Sphere, SpheresResult, footprint_from_name
+    from ffls.lights.spheres import Sphere, SpheresResult
     from sphere_scene import Scene, directional, render
 
     sc = Scene(spread=0.05, sphere_bounce=True)  # centres 0.1 m apart, radius 0.025 m

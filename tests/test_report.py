@@ -195,7 +195,7 @@ RADIUS = 0.08
 
 
 def _shade(light_camera: np.ndarray) -> np.ndarray:
-    from ffls.lights.spheres import intersect_sphere
+    from ffls.lights.sphere_pixels import intersect_sphere
 
     u, v = np.meshgrid(np.arange(W), np.arange(H))
     rays = cv.pixels_to_rays(np.stack([u, v], -1).reshape(-1, 2), K)

@@ -1,6 +1,6 @@
 """A thinned large sphere's pixels read as the means of their lattice cells (issue 10, 12 MP).
 
-`ffls.lights.spheres.sphere_pixels` keeps at most ``one_ray_pixels`` pixels of a sphere of
+`ffls.lights.sphere_pixels.sphere_pixels` keeps at most ``one_ray_pixels`` pixels of a sphere of
 64 px radius or more, on an image-anchored lattice; with ``cell_samples`` > 1 each stands for
 its cell, read as the mean of ``cell_samples``² samples over it (`SpherePixels.read`).
 """
@@ -11,14 +11,13 @@ import numpy as np
 
 from ffls.conventions import angle_between_deg, pixels_to_rays
 from ffls.lights.model import LightsParams, estimate_light, fit_pixels
-from ffls.lights.spheres import (
-    Sphere,
-    SpheresResult,
+from ffls.lights.sphere_pixels import (
     cell_offsets,
     intersect_sphere,
     sphere_pixels,
     sphere_read_pixels,
 )
+from ffls.lights.spheres import Sphere, SpheresResult
 from sphere_scene import Scene, directional, render
 
 K12 = np.array([[7000.0, 0, 1999.5], [0, 7000.0, 1499.5], [0, 0, 1]])

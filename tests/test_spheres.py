@@ -5,17 +5,12 @@ import numpy as np
 import pytest
 
 from ffls.conventions import angle_between_deg, pixels_to_rays, rays_to_pixels
-from ffls.lights.detect import TopK, detect_spheres
-from ffls.lights.spheres import (
-    box_footprint,
-    fit_center,
-    footprint_from_name,
-    gaussian_footprint,
-    intersect_sphere,
-    silhouette_outline,
-    sphere_pixels,
-    sphere_read_pixels,
-)
+from ffls.lights.detect import detect_spheres
+from ffls.lights.footprint import box_footprint, footprint_from_name, gaussian_footprint
+from ffls.lights.percentile import TopK
+from ffls.lights.silhouette import silhouette_outline
+from ffls.lights.sphere_pixels import intersect_sphere, sphere_pixels, sphere_read_pixels
+from ffls.lights.spheres import fit_center
 from sphere_scene import Scene, render, spread_lights
 
 DISTORTION = (-0.2, 0.08, 0.001, -0.0005, 0.0)
@@ -179,7 +174,7 @@ def test_refine_circle_finds_a_rim_that_darkens_all_round():
     """Every light in front of the sphere (DiLiGenT): the rim darkens towards the edge all
     round, and the profiles' first rule drops it; the circle is found under the relaxed rule,
     as `fit_sphere` does (an 8-bit JPEG of DiLiGenT's ball found no sphere before)."""
-    from ffls.lights.spheres import refine_circle
+    from ffls.lights.silhouette import refine_circle
 
     h, w, ss = 160, 180, 8
     u0, v0, r0 = 91.3, 77.6, 52.4
@@ -194,3 +189,32 @@ def test_refine_circle_finds_a_rim_that_darkens_all_round():
     assert abs(u - u0) < 0.1 and abs(v - v0) < 0.1
     # The half-level point of a rim falling to zero lies inside the outline; within a pixel.
     assert r0 - 1.0 < r < r0
+
+
+def test_the_old_homes_still_export_what_moved_out():
+    """`ffls.lights.spheres` and `ffls.lights.detect` were split into rooms of one concept
+    each; the public names that moved stay importable from the old modules, the same objects."""
+    import importlib
+
+    moved = {
+        ("spheres", "footprint"): "Footprint box_footprint gaussian_footprint footprint_from_name",
+        ("spheres", "silhouette"): "silhouette_outline outline_circle radial_edges sign_step "
+                                   "profile_half_width refine_circle outline_edges",
+        ("spheres", "sphere_pixels"): "SpherePixels intersect_sphere cell_offsets cell_span "
+                                      "sphere_read_pixels sphere_pixels occluded_pixels "
+                                      "ONE_RAY_FROM_PX MAX_CELL_SPAN",
+        ("detect", "percentile"): "TopK percentile_image coarse_percentile",
+        ("detect", "candidates"): "circle_score find_circles find_candidates HOUGH_PER_ATTEMPT "
+                                  "SIZE_RANGE",
+        ("detect", "evidence"): "coplanar_evidence plane_screen candidate_record EVIDENCE "
+                                "evidence_of assemble_spheres sphere_chroma light_reaches "
+                                "screen_spheres drop_spheres limit_spheres PLANE_SLACK "
+                                "EDGE_ERROR_PX GLOSSY_EDGE_ERROR_PX GLOSSY_SIZE_SHARE "
+                                "SHADING_FAIL_SHARE SHADING_MIN_PHOTOS SCREEN_PHOTOS "
+                                "MAX_CHROMA_DIFFERENCE",
+    }
+    for (old, new), names in moved.items():
+        old_mod = importlib.import_module(f"ffls.lights.{old}")
+        new_mod = importlib.import_module(f"ffls.lights.{new}")
+        for name in names.split():
+            assert getattr(old_mod, name) is getattr(new_mod, name), f"{old}.{name}"

@@ -81,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from ffls.capture.manifest import load_capture
     from ffls.errors import UsageError
     from ffls.lights.driver import estimate_capture_lights, params_for_capture, prepare_spheres
+    from ffls.lights.footprint import footprint_from_name
     from ffls.lights.lightsfile import write_lights_json, write_lp
-    from ffls.lights.spheres import footprint_from_name
 
     try:
         footprint_from_name(args.footprint)

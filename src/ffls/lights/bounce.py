@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ffls.conventions import normalize
-from ffls.lights.spheres import SpherePixels
+from ffls.lights.sphere_pixels import SpherePixels
 
 FloatArray = NDArray[np.float64]
 

@@ -35,9 +35,9 @@ from ffls.lights.model import (
 )
 from ffls.lights.params import LightsParams
 from ffls.lights.robust import residual_thresholds
+from ffls.lights.sphere_pixels import SpherePixels
 from ffls.lights.spheres import (
     Sphere,
-    SpherePixels,
     SpheresResult,
     frame_centers,
 )

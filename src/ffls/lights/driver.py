@@ -22,12 +22,8 @@ from ffls.cache import read_cached, stamp_line
 from ffls.display import luminance
 from ffls.errors import CaptureError, FflsError
 from ffls.lights.calibration import calibrate_spheres
-from ffls.lights.detect import (
-    detect_spheres_for_capture,
-    drop_spheres,
-    limit_spheres,
-    screen_spheres,
-)
+from ffls.lights.detect import detect_spheres_for_capture
+from ffls.lights.evidence import drop_spheres, limit_spheres, screen_spheres
 from ffls.lights.floor import AGREE_DEG, RING, ring_pixels
 from ffls.lights.lightsfile import (
     STATUS_OK,
@@ -45,11 +41,8 @@ from ffls.lights.model import (
     size_mismatch,
 )
 from ffls.lights.params import LIGHTS_VERSION, LightsParams
-from ffls.lights.spheres import (
-    ONE_RAY_FROM_PX,
-    SpherePixels,
-    SpheresResult,
-)
+from ffls.lights.sphere_pixels import ONE_RAY_FROM_PX, SpherePixels
+from ffls.lights.spheres import SpheresResult
 from ffls.progress import ProgressCallback
 
 
@@ -220,7 +213,7 @@ def sphere_windows(spheres: SpheresResult, reach: float = 1.15, pad: float = 4.0
     circle, `reach` radii and `pad` pixels each side (`sphere_pixels` reads within 1.05 radii
     and 2 pixels; the footprint's sub-rays half a pixel more)."""
     from ffls.imaging.windows import circle_window
-    from ffls.lights.spheres import outline_circle
+    from ffls.lights.silhouette import outline_circle
 
     return [circle_window(*outline_circle(s.center, s.radius, spheres.K, spheres.distortion),
                           reach=reach, pad=pad) for s in spheres.spheres]

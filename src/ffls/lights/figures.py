@@ -144,7 +144,7 @@ def draw_spheres_overview(image: NDArray, spheres, path: str | os.PathLike[str],
     image : (H, W) or (H, W, 3) float — linear (the percentile image or a photo).
     spheres : ffls.lights.spheres.SpheresResult
     """
-    from ffls.lights.spheres import silhouette_outline
+    from ffls.lights.silhouette import silhouette_outline
 
     img = np.asarray(image, dtype=np.float32)
     if img.ndim == 3:

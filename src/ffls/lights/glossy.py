@@ -47,7 +47,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ffls.conventions import normalize, rays_to_pixels
-from ffls.lights.spheres import Footprint, SpherePixels, sphere_pixels
+from ffls.lights.footprint import Footprint
+from ffls.lights.sphere_pixels import SpherePixels, sphere_pixels
 
 FloatArray = NDArray[np.float64]
 
@@ -242,7 +243,7 @@ def _quadric_peak_normal(s: FloatArray, index: NDArray[np.intp], gr: int, gc: in
     did worse near the rim, where the 3 × 3 pixels mix sphere and floor: 2.3° against 1.2°.)
     """
     from ffls.conventions import pixels_to_rays
-    from ffls.lights.spheres import intersect_sphere
+    from ffls.lights.sphere_pixels import intersect_sphere
 
     h, w = index.shape
     if not (1 <= gr < h - 1 and 1 <= gc < w - 1):

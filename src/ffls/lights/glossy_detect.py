@@ -120,7 +120,7 @@ def edge_support(logmax: NDArray, circle: Sequence[float]) -> float:
     """Share of 72 directions in which the log-maximum image steps by `EDGE_STEP` or more
     (either way) across the circle: a black sphere is darker than the lit floor, a white or
     chrome one brighter somewhere, the inside of a sphere is neither."""
-    from ffls.lights.spheres import _sample
+    from ffls.lights.silhouette import bilinear_samples as _sample
 
     u, v, r = (float(x) for x in circle)
     ang = np.linspace(0, 2 * np.pi, 72, endpoint=False)
@@ -175,7 +175,7 @@ def glossy_candidates(
     log_max : (H, W) float — the image the circles were found in.
     peaks : (P, 2) float — every photo's highlight peaks (u, v), pooled.
     """
-    from ffls.lights.spheres import refine_circle
+    from ffls.lights.silhouette import refine_circle
 
     stack = np.asarray(stack)
     n, h, w = stack.shape
@@ -304,7 +304,7 @@ def shadow_edges(image: NDArray, centers: FloatArray, k: int, radius: float, lig
     rays from the shadow's centre through its predicted outline), where the floor there is in
     view: inside the image, off every sphere's disc (with a 2 px margin beyond the profile's
     reach `reach_px`)."""
-    from ffls.lights.spheres import outline_circle, radial_edges
+    from ffls.lights.silhouette import outline_circle, radial_edges
 
     got = shadow_outline(centers[k], radius, light, n, d)
     if got is None:
@@ -575,14 +575,12 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
     -------
     ffls.lights.spheres.Sphere — ``edge_residual_px`` NaN when the circle was taken.
     """
+    from ffls.lights.silhouette import outline_circle, outline_edges, radial_edges
     from ffls.lights.spheres import (
         Sphere,
         center_from_circle,
         fit_center,
         fit_sphere,
-        outline_circle,
-        outline_edges,
-        radial_edges,
     )
 
     circ = tuple(float(x) for x in circle)

@@ -44,7 +44,7 @@ from ffls.conventions import angle_between_deg, normalize
 from ffls.lights.bounce import BounceShapes, _tangent_basis
 from ffls.lights.lsq import levenberg_marquardt
 from ffls.lights.params import LightsParams
-from ffls.lights.spheres import SpherePixels
+from ffls.lights.sphere_pixels import SpherePixels
 
 FloatArray = NDArray[np.float64]
 

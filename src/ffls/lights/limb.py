@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels
 from ffls.display import luminance
-from ffls.lights.spheres import (
+from ffls.lights.silhouette import (
     outline_circle,
     profile_half_width,
     radial_edges,

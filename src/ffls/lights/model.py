@@ -48,6 +48,7 @@ from numpy.typing import NDArray
 from ffls.conventions import angle_between_deg, normalize
 from ffls.display import luminance
 from ffls.lights.bounce import BounceShapes, neighbour_light_shapes
+from ffls.lights.footprint import footprint_from_name
 from ffls.lights.glossy import glossy_highlights, sphere_kinds
 from ffls.lights.joint import (
     JointFit,
@@ -64,7 +65,8 @@ from ffls.lights.lightsfile import (
 )
 from ffls.lights.params import LightsParams
 from ffls.lights.robust import direction_se, rms_limits, robust_fit, sphere_weights
-from ffls.lights.spheres import SpherePixels, SpheresResult, footprint_from_name
+from ffls.lights.sphere_pixels import SpherePixels
+from ffls.lights.spheres import SpheresResult
 
 FloatArray = NDArray[np.float64]
 

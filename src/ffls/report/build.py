@@ -4,8 +4,9 @@ The report reads what the stages wrote — ``ffls.toml``, ``lights.json`` (`ffls
 ``truth.json`` of a virtual capture — and takes the relit images it is given (`RelitResult`,
 `SubsetResult`, made by `ffls.report.relit` or by the demo).  It estimates nothing: coverage comes
 from `ffls.lights.coverage`, the hemisphere, Voronoi and resampled-map discs from `ffls.relight`,
-sphere outlines from `ffls.lights.spheres`.  What it computes itself is only for display: exposures,
-thumbnails, binned error tables (the paper's table 1) and image differences against the truth.
+sphere outlines from `ffls.lights.silhouette`.  What it computes itself is only for display:
+exposures, thumbnails, binned error tables (the paper's table 1) and image differences against
+the truth.
 """
 
 from __future__ import annotations
@@ -243,7 +244,7 @@ def summary_section(inp: ReportInputs) -> Section:
 
 def overview_section(inp: ReportInputs, progress: ProgressCallback | None = None) -> Section:
     """Capture overview: a mean photo with the detected spheres, and every photo as a tile."""
-    from ffls.lights.spheres import silhouette_outline
+    from ffls.lights.silhouette import silhouette_outline
 
     cap = inp.capture
     blocks: list = []
