@@ -29,10 +29,11 @@ Run: ``PYTHONPATH=src .venv/bin/python benchmarks/generalisation.py --out /tmp/f
 (renders are cached in ``--out``: the first run renders ~350 small photos, a few minutes on two
 cores; ``--only TEXT`` runs the rows whose name contains TEXT; ``--direct-only`` renders them
 without interreflections, a diagnostic of what the misses come from; ``--depths`` prints each
-sphere's depth error from its silhouette and after the shading calibration, a diagnostic of the
-stage tilt; ``--seeds N`` runs every row with N seeds — other hand-held light positions and
-path-tracing noise — and prints each seed's table and the stage tilt across them: one seed's
-tilt is one draw, the seeds show how far it moves).
+sphere's depth error from its silhouette, after the shading calibration and from all photos'
+silhouettes (`ffls.lights.limb`), a diagnostic of the stage tilt; ``--seeds N`` runs every
+row with N seeds — other hand-held light positions and path-tracing noise — and prints each
+seed's table and the stage tilt across them: one seed's tilt is one draw, the seeds show how
+far it moves).
 """
 
 from __future__ import annotations
@@ -215,9 +216,11 @@ def score(row: Row, folder: Path, jobs: int) -> dict[str, Any]:
     return r
 
 
-def depth_errors(lights: dict, truth: dict) -> list[tuple[float, float | None, float]]:
+def depth_errors(lights: dict, truth: dict
+                 ) -> list[tuple[float, float | None, float, float | None]]:
     """Per estimated sphere: (image radius px, silhouette depth error mm, calibrated depth
-    error mm), depths as distances from the camera against the nearest true sphere's.
+    error mm, all-photos silhouette depth error mm or None), depths as distances from the
+    camera against the nearest true sphere's.
 
     A diagnostic of the stage tilt: on issue stage A (camera 28° up, a front and a back pair of
     spheres 0.45 m apart) the plane tilts by ~0.06° for each millimetre by which the front
@@ -229,18 +232,22 @@ def depth_errors(lights: dict, truth: dict) -> list[tuple[float, float | None, f
         z_true = float(np.linalg.norm(true_c[np.argmin(np.linalg.norm(true_c - c, axis=1))]))
         sil = s.get("silhouette_center")
         dz_sil = None if sil is None else 1e3 * (float(np.linalg.norm(sil)) - z_true)
-        out.append((float(s["circle_px"][2]), dz_sil, 1e3 * (float(np.linalg.norm(c)) - z_true)))
+        limb = s.get("limb_depth")
+        dz_limb = None if not limb else 1e3 * (float(limb[0]) - z_true)
+        out.append((float(s["circle_px"][2]), dz_sil, 1e3 * (float(np.linalg.norm(c)) - z_true),
+                    dz_limb))
     return out
 
 
 def print_depths(results: list[dict[str, Any]]) -> None:
     print("\nDepth errors of the sphere centres (mm, + = too far): silhouette (eq. 1) → "
-          "calibrated (shading)")
+          "calibrated (shading) / all photos' silhouettes (`ffls.lights.limb`)")
     for r in results:
         if not r.get("depths"):
             continue
         cells = [f"{rad:.1f} px: " + ("—" if sil is None else f"{sil:+.1f}") + f" → {cal:+.1f}"
-                 for rad, sil, cal in r["depths"]]
+                 + ("" if limb is None else f" / {limb:+.1f}")
+                 for rad, sil, cal, limb in r["depths"]]
         print(f"  {r['row'].name[:60]:<60}  " + " | ".join(cells))
 
 
@@ -360,8 +367,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="run only the rows whose name contains one of the TEXTs")
     ap.add_argument("--json", type=Path, default=None, help="also write the figures here")
     ap.add_argument("--depths", action="store_true",
-                    help="also print each sphere's depth error, silhouette and calibrated (a "
-                         "diagnostic of the stage tilt)")
+                    help="also print each sphere's depth error: silhouette, calibrated and all "
+                         "photos' silhouettes (a diagnostic of the stage tilt)")
     ap.add_argument("--direct-only", action="store_true",
                     help="a diagnostic, not the grid: render the rows without interreflections "
                          "(the light the sphere model lacks but for the floor's bounce)")

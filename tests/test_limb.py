@@ -1,19 +1,20 @@
-"""Each sphere's depth from its silhouette photo by photo (`ffls.lights.limb`)."""
+"""Each sphere's depth from its silhouettes in the photos, at l·v = 0 (`ffls.lights.limb`)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from ffls.conventions import rays_to_pixels
 from ffls.lights.limb import (
     MIN_PHOTOS,
     depth_along,
-    limb_intercept,
     outline_ring_pixels,
-    photo_depths,
+    photo_edges,
+    silhouette_depth,
 )
 from ffls.lights.silhouette import silhouette_outline
-from ffls.lights.spheres import Sphere, fit_center, frame_centers
+from ffls.lights.spheres import Sphere, depth_disagreement, fit_center, frame_centers
 from sphere_scene import Scene, render, spread_lights
 
 K = np.array([[700.0, 0.0, 79.5], [0.0, 700.0, 59.5], [0.0, 0.0, 1.0]])
@@ -45,18 +46,52 @@ def test_depth_along_the_line_of_sight_needs_no_more_than_half_the_outline():
         z * (1 - 0.05 / r_px), rel=2e-4)
 
 
-def test_limb_intercept_is_the_depth_at_no_limb_and_ignores_stray_photos():
-    rng = np.random.default_rng(3)
-    x = np.linspace(-0.6, 0.9, 14)
-    z = 1.5 + 0.015 * x + rng.normal(0, 5e-4, len(x))
-    z[[2, 9]] += [0.08, -0.06]  # two photos whose edges met the object
-    d0, se, beta = limb_intercept(z, x)
-    assert d0 == pytest.approx(1.5, abs=1e-3)
-    assert beta == pytest.approx(0.015, abs=2e-3)
-    assert 0 < se < 1e-3
-    # Too few photos, or all lit alike: the line is not measured.
-    assert limb_intercept(z[:MIN_PHOTOS - 1], x[:MIN_PHOTOS - 1]) is None
-    assert limb_intercept(z, np.full(len(x), 0.4) + 0.01 * x) is None
+def limb_photos(c: np.ndarray, R: float, n_photos: int, shift_px_per_limb: float,
+                noise_px: float, seed: int = 3) -> tuple[list[np.ndarray], np.ndarray]:
+    """Edge points of `n_photos` photos, each showing 200° of the outline about another
+    direction (the lit side), pulled in by `shift_px_per_limb` × l·v, with noise."""
+    rng = np.random.default_rng(seed)
+    outline = silhouette_outline(c, R, K, None, n=400)
+    centre_px = rays_to_pixels(c[None], K, None)[0]
+    outward = outline - centre_px
+    outward /= np.linalg.norm(outward, axis=1)[:, None]
+    angle = np.arctan2(outward[:, 1], outward[:, 0])
+    limb = np.linspace(-0.5, 0.9, n_photos)
+    edges = []
+    for j, x in enumerate(limb):
+        lit = np.cos(angle - 2 * np.pi * j / n_photos) > np.cos(np.radians(100))
+        push = -shift_px_per_limb * x + rng.normal(0, noise_px, lit.sum())
+        edges.append(outline[lit] + push[:, None] * outward[lit])
+    return edges, limb
+
+
+def test_the_silhouettes_of_all_photos_give_the_depth_at_no_limb_and_the_line_of_sight():
+    """Photos whose edges the limb pulls in by 0.08 px per unit of l·v, each showing another
+    side of the rim, with 0.05 px of noise and two photos whose edges met the object: from a
+    line of sight 0.25 px off, the depth at l·v = 0 is within 0.5 mm of the truth at 1.3 m
+    (exact without the noise).
+    Each photo's depth along that line of sight (`depth_along`) is off by millimetres, the
+    more the more one-sided its arc."""
+    c = np.array([0.06, -0.04, 1.3])
+    R = 0.025
+    z = float(np.linalg.norm(c))
+    edges, limb = limb_photos(c, R, 12, shift_px_per_limb=0.08, noise_px=0.05)
+    edges[2] = edges[2] + 0.6  # the object's edge, not the sphere's
+    edges[7] = edges[7] - 0.5
+    off = c + np.array([0.25, 0.0, 0.0]) * z / 700.0  # 0.25 px across the line of sight
+    depth, se, per_limb, photos = silhouette_depth(edges, limb, off, R, K)
+    assert photos == 12
+    assert depth == pytest.approx(z, abs=5e-4)
+    assert abs(depth - z) < 3 * se < 5e-3  # the photos' scatter covers the error
+    r_px = 700 * R / np.sqrt(z * z - R * R)
+    assert per_limb == pytest.approx(z * 0.08 / r_px, rel=0.15)  # too far when lit from front
+    along = np.array([depth_along(e, off, R, K) for e in edges])
+    along_at_zero = along - per_limb * limb
+    assert np.max(np.abs(np.delete(along_at_zero, [2, 7]) - z)) > 3e-3
+    # Too few photos, or all lit alike: not measured.
+    assert silhouette_depth(edges[:MIN_PHOTOS - 1], limb[:MIN_PHOTOS - 1], off, R, K) is None
+    assert silhouette_depth(edges, np.full(len(limb), 0.4), off, R, K) is None
+    assert silhouette_depth([None] * 12, limb, off, R, K) is None
 
 
 @pytest.fixture(scope="module")
@@ -69,26 +104,28 @@ def lit_sphere_photos():
     return scene, images, towards
 
 
-def test_the_limb_pushes_each_photo_s_silhouette_and_the_intercept_undoes_it(lit_sphere_photos):
+def test_the_limb_pushes_each_photo_s_silhouette_and_all_photos_together_undo_it(
+        lit_sphere_photos):
     """Analytic Lambertian renders (14–16 px spheres): a light towards the camera (l·v > 0)
-    puts each photo's silhouette depth too far, one from behind too near; at l·v = 0 the depth
-    is within 0.2 % of the truth, and nearer it than the photos' median."""
+    puts each photo's silhouette depth too far, one from behind too near; the silhouettes of
+    all photos at l·v = 0 put it within 0.15 % of the truth (1.5 mm at 1.2 m)."""
     scene, images, towards = lit_sphere_photos
     for c in scene.centers_camera:
-        depths, limb = photo_depths(images, towards, c, scene.radius, scene.K)
+        edges, limb = photo_edges(images, towards, c, scene.radius, scene.K)
+        depths = np.array([np.nan if e is None else depth_along(e, c, scene.radius, scene.K)
+                           for e in edges])
         z = float(np.linalg.norm(c))
         ok = np.isfinite(depths)
         assert ok.sum() >= 12
         slope = np.polyfit(limb[ok], depths[ok] - z, 1)[0]
         assert slope > 2e-3  # metres of depth per unit of l·v
-        d0, _, _ = limb_intercept(depths, limb)
-        assert abs(d0 - z) < 2e-3 * z
-        assert abs(d0 - z) < 0.7 * abs(np.median(depths[ok]) - z)
+        d0 = silhouette_depth(edges, limb, c, scene.radius, scene.K)[0]
+        assert abs(d0 - z) < 1.5e-3 * z
 
 
-def test_photo_depths_read_only_the_band_the_driver_reads(lit_sphere_photos):
+def test_photo_edges_read_only_the_band_the_driver_reads(lit_sphere_photos):
     """The driver reads each outline's band (`outline_ring_pixels`) and no more: photos known
-    only there give the same depths as the whole photos."""
+    only there give the same edges as the whole photos."""
     scene, images, towards = lit_sphere_photos
     circles = scene.circles()
     rows, cols = outline_ring_pixels(circles, (scene.height, scene.width))
@@ -105,34 +142,73 @@ def test_photo_depths_read_only_the_band_the_driver_reads(lit_sphere_photos):
             return np.where(known[r, c][..., None], self.full[r, c], 0.0)
 
     c = scene.centers_camera[1]
-    whole, _ = photo_depths(images[:6], towards[:6], c, scene.radius, scene.K)
-    band, _ = photo_depths([Band(im) for im in images[:6]], towards[:6], c, scene.radius,
-                           scene.K)
-    np.testing.assert_allclose(band, whole, rtol=0, atol=1e-12)
+    whole, _ = photo_edges(images[:6], towards[:6], c, scene.radius, scene.K)
+    band, _ = photo_edges([Band(im) for im in images[:6]], towards[:6], c, scene.radius,
+                          scene.K)
+    assert all(w is not None for w in whole)
+    for b, w in zip(band, whole, strict=True):
+        np.testing.assert_allclose(b, w, rtol=0, atol=1e-12)
 
 
-def test_the_plane_takes_the_limb_depths_of_every_sphere_or_of_none():
-    centres = np.array([[0.1, 0.0, 1.0], [-0.1, 0.0, 1.0], [0.0, 0.1, 1.2]])
-    spheres = [Sphere(c, 0.02, (0.0, 0.0, 10.0), 0.1, 100) for c in centres]
-    np.testing.assert_allclose(frame_centers(spheres), centres)
-    limbed = [Sphere(c, 0.02, (0.0, 0.0, 10.0), 0.1, 100,
-                     limb_depth=(float(np.linalg.norm(c)) + 0.004, 1e-3)) for c in centres]
-    half = frame_centers(limbed)
-    np.testing.assert_allclose(np.linalg.norm(half, axis=1),
-                               np.linalg.norm(centres, axis=1) + 0.002, atol=1e-12)
-    # Same lines of sight.
-    np.testing.assert_allclose(half / np.linalg.norm(half, axis=1)[:, None],
-                               centres / np.linalg.norm(centres, axis=1)[:, None], atol=1e-12)
-    np.testing.assert_allclose(frame_centers(limbed[:2] + spheres[2:]), centres)
+def test_the_plane_weighs_the_shading_s_depth_by_how_far_the_silhouettes_disagree():
+    """With three spheres' silhouette depths: a common offset between the two kinds leaves the
+    shading's depths (it cannot tilt the plane); a sphere the shading puts 6 mm off while the
+    silhouettes agree with the others is brought in line with them; depths that agree
+    within the silhouettes' error stay the shading's.  One sphere without a silhouette depth:
+    none is used."""
+    centres = np.array([[0.1, 0.0, 1.0], [-0.1, 0.0, 1.0], [0.0, 0.1, 1.2], [0.0, -0.1, 0.9]])
+    z = np.linalg.norm(centres, axis=1)
+
+    def spheres(limb_offsets, se=2e-4, rms=0.01):
+        out = [Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100,
+                      limb_depth=None if d is None else (float(zk + d), se))
+               for c, zk, d in zip(centres, z, limb_offsets, strict=True)]
+        return out, [rms] * len(out)
+
+    common = frame_centers(*spheres([0.004] * 4))
+    np.testing.assert_allclose(common, centres, atol=1e-9)
+    # The shading puts sphere 2 6 mm too far; the silhouettes have it right.
+    pulled = centres.copy()
+    pulled[2] *= (z[2] + 0.006) / z[2]
+    fixed = frame_centers([Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100,
+                                  limb_depth=(float(zk), 2e-4))
+                           for c, zk in zip(pulled, z, strict=True)], [0.01] * 4)
+    # To the silhouettes' depths, at the shading's common level (an offset does not tilt).
+    moved = np.linalg.norm(fixed, axis=1) - z
+    assert np.ptp(moved) < 3e-4  # it was 6 mm
+    np.testing.assert_allclose(fixed / np.linalg.norm(fixed, axis=1)[:, None],
+                               centres / z[:, None], atol=1e-12)  # the lines of sight stay
+    # Agreeing within their 0.2 mm: the shading's depths (0.2 mm on R = 20 mm) stand.
+    rng = np.random.default_rng(1)
+    agree = frame_centers(*spheres(list(rng.normal(0, 2e-4, 4))))
+    np.testing.assert_allclose(np.linalg.norm(agree, axis=1), z, atol=2e-4)
+    missing = spheres([0.0, 0.0, 0.0, None])[0]
+    missing[2] = Sphere(pulled[2], 0.02, (0.0, 0.0, 12.0), 0.1, 100, limb_depth=(z[2], 2e-4))
+    np.testing.assert_allclose(frame_centers(missing, [0.01] * 4)[2], pulled[2], atol=1e-12)
 
 
-def test_a_depth_left_at_the_calibration_s_bound_gives_the_plane_to_the_limb_depths(
+def test_depth_disagreement_measures_the_excess_error_and_the_common_offset():
+    rng = np.random.default_rng(7)
+    K = 60
+    se = rng.uniform(2e-4, 1e-3, K)
+    per_px = rng.uniform(40.0, 160.0, K)  # depth per pixel of radius: z / r
+    for tau in (0.0, 0.03):
+        d = 0.002 + rng.normal(0, 1, K) * np.sqrt(se ** 2 + (tau * per_px) ** 2)
+        t, mu = depth_disagreement(d, se, per_px)
+        if tau == 0.0:
+            assert t < 0.004
+        else:
+            assert t == pytest.approx(tau, rel=0.25)
+        assert mu == pytest.approx(0.002, abs=4e-4 + 3 * tau * 100 / np.sqrt(K))
+
+
+def test_the_stage_plane_takes_the_silhouettes_depths_whatever_the_shading_s_start(
         lit_sphere_photos):
     """Two spheres start 0.8 R too far — farther than the calibration may move them — and
-    their refined depths stop at the bound.  The calibration says so, and the stage's plane
-    then takes the mean with the silhouettes' limb depths, which know nothing of the start:
-    it tilts less than the plane through the calibrated centres; an unmoved start sets
-    neither."""
+    their refined depths stop at the bound.  The calibration says so; the silhouettes'
+    depths, which know nothing of the start, are each within 0.15 % of the truth, the same
+    from either start, and the plane, which weighs the shading's depths by how far the two
+    disagree, tilts less than through the calibrated centres."""
     from ffls.conventions import stage_frame_from_spheres
     from ffls.lights.calibration import calibrate_spheres
     from ffls.lights.model import LightsParams
@@ -141,6 +217,7 @@ def test_a_depth_left_at_the_calibration_s_bound_gives_the_plane_to_the_limb_dep
     scene, images, _ = lit_sphere_photos
     photos = [(im, np.zeros(im.shape[:2], bool)) for im in images]
     true_z = scene.stage.axes_camera[2]
+    true_depths = np.linalg.norm(scene.centers_camera, axis=1)
 
     def start(push: float) -> SpheresResult:
         spheres = []
@@ -158,12 +235,16 @@ def test_a_depth_left_at_the_calibration_s_bound_gives_the_plane_to_the_limb_dep
     pushed = calibrate_spheres(start(0.8), photos, params)
     assert pushed.calibration["depth_at_bound"][:2] == [True, True]
     assert pushed.calibration["limb_plane"] is True
-    assert all(s.limb_depth is not None for s in pushed.spheres)
+    pushed_depths = np.array([s.limb_depth[0] for s in pushed.spheres])
+    np.testing.assert_allclose(pushed_depths, true_depths, rtol=1.5e-3)
     through_centres = stage_frame_from_spheres([s.center for s in pushed.spheres])
     assert tilt(pushed.stage.axes_camera[2]) < 0.6 * tilt(through_centres.axes_camera[2])
-    # Started at the truth, nothing stops at the bound and the plane is the shading's.
+    # Started at the truth, nothing stops at the bound, and the silhouettes say the same.
     exact = calibrate_spheres(start(0.0), photos, params)
     assert not any(exact.calibration["depth_at_bound"])
-    assert exact.calibration["limb_plane"] is False
-    assert all(s.limb_depth is None for s in exact.spheres)
+    assert exact.calibration["limb_plane"] is True
+    exact_depths = np.array([s.limb_depth[0] for s in exact.spheres])
+    np.testing.assert_allclose(exact_depths, pushed_depths, atol=3e-4)
+    # The shading's depths agree with them as well as their own error says: the plane keeps
+    # the shading's, as exact as the model is here.
     assert tilt(exact.stage.axes_camera[2]) < 0.05

@@ -25,7 +25,7 @@ from ffls.lights.bounce import (
     second_bounce_factor,
 )
 from ffls.lights.glossy import sphere_kinds
-from ffls.lights.limb import limb_intercept, photo_depths
+from ffls.lights.limb import photo_edges, silhouette_depth
 from ffls.lights.model import (
     FloatArray,
     _rejected,
@@ -387,22 +387,27 @@ def calibrate_spheres(
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,
                                 current.up_known)
-    # The silhouettes' depths along the calibrated lines of sight, photo by photo under the
-    # lights just fitted (`ffls.lights.limb`).  Where the shading left a depth at its bound,
-    # the capture's depths from the shading are no measurement, and the stage's plane takes
-    # the mean of both kinds (`frame_centers`); otherwise they are only recorded.
+    # The silhouettes' depths at l·v = 0, all photos at once under the lights just fitted
+    # (`ffls.lights.limb.silhouette_depth`): freed of the limb's shading, of the blur and of the
+    # shading's line of sight, within 1–2 mm on the generalisation grid (`docs/benchmarks.md`,
+    # stop 14), where light the model lacks pulls the shading's depth by up to 18 mm (the
+    # object's, on issue 10's stage A).  The plane takes both kinds, each sphere weighed by
+    # the error their disagreement shows (`frame_centers`); set on every sphere or none.  The
+    # light fits keep the calibrated centres.
     images = [rad for rad, _ in photos]
     limbs: list[list[float] | None] = [None] * K
     for k, sph in enumerate(current.spheres):
         if kinds[k] != "matte":
             continue
         towards = [light_towards(e, sph.center) for e in entries]
-        depths, cosines = photo_depths(images, towards, sph.center, sph.radius, current.K,
-                                       current.distortion)
-        fit = limb_intercept(depths, cosines)
+        edges, cosines = photo_edges(images, towards, sph.center, sph.radius, current.K,
+                                     current.distortion)
+        fit = silhouette_depth(edges, cosines, sph.center, sph.radius, current.K,
+                               current.distortion)
         if fit is not None and np.isfinite(fit[0]) and fit[0] > sph.radius:
-            limbs[k] = [fit[0], fit[1], fit[2], int(np.isfinite(depths).sum())]
-    use_limb = any(at_bound) and all(x is not None for x in limbs)
+            limbs[k] = [fit[0], fit[1], fit[2], fit[3]]
+    # Three spheres or more: the plane is the centres' (with fewer it comes from the floor).
+    use_limb = K >= 3 and all(x is not None for x in limbs)
     if use_limb:
         current.spheres = [replace(sph, limb_depth=(x[0], x[1]))
                            for sph, x in zip(current.spheres, limbs, strict=True)]

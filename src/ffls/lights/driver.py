@@ -168,7 +168,7 @@ def _crescent_lost(entry: LightEntry, spheres: SpheresResult,
                    pixels: Sequence[SpherePixels]) -> list[int]:
     """The spheres a photo lost for their lit-pixel count on a thinned lattice (the cap of a
     sphere fitted one ray a pixel) — the case a denser read can mend."""
-    # Fitted one ray a pixel, and capped (`ffls.lights.spheres.sphere_pixels`).
+    # Fitted one ray a pixel, and capped (`ffls.lights.sphere_pixels.sphere_pixels`).
     thinned = [s.circle_px[2] >= ONE_RAY_FROM_PX and len(sp) < 0.5 * np.pi * s.circle_px[2] ** 2
                for sp, s in zip(pixels, spheres.spheres, strict=True)]
     return sorted(int(row["sphere"]) for row in entry.per_sphere or []
@@ -280,8 +280,8 @@ def prepare_spheres(
 
     Reads up to ``params.calibration_photos`` photos (evenly spread); a photo that cannot be
     read is skipped.  Detected candidates must show a sphere's shading and colour in them
-    (`ffls.lights.detect.screen_spheres`; ``[spheres] neutral``), then at most `count` are kept
-    (`ffls.lights.detect.limit_spheres`), then the centres are calibrated from the shading
+    (`ffls.lights.evidence.screen_spheres`; ``[spheres] neutral``), then at most `count` are kept
+    (`ffls.lights.evidence.limit_spheres`), then the centres are calibrated from the shading
     (`ffls.lights.calibration.calibrate_spheres`); a sphere whose calibration diverges is
     dropped with the reason (`reject_diverged`).  The result is cached in ``.ffls-cache/lights``,
     keyed by the detection and the parameters.

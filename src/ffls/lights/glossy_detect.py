@@ -133,7 +133,7 @@ def edge_support(logmax: NDArray, circle: Sequence[float]) -> float:
 def _hough(image: NDArray, min_radius: float, max_radius: float
            ) -> list[tuple[float, float, float]]:
     """Hough circles (u, v, r) of an image (OpenCV, the attempts of
-    `ffls.lights.detect.find_candidates`), on its 1st–99.5th percentile range in 8 bits."""
+    `ffls.lights.candidates.find_candidates`), on its 1st–99.5th percentile range in 8 bits."""
     import cv2
 
     lo, hi = np.percentile(image, [1.0, 99.5])
@@ -560,7 +560,8 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
                       distortion: NDArray | None, highlights: NDArray | None = None,
                       iterations: int = 2):
     """A first centre for a glossy sphere: eq. (1) on the sub-pixel edges of the log-maximum
-    image (`ffls.lights.spheres.radial_edges`, `fit_center`), re-read about the fitted outline.
+    image (`ffls.lights.silhouette.radial_edges`, `ffls.lights.spheres.fit_center`), re-read
+    about the fitted outline.
 
     Only a start (`refine_glossy_centres` moves it): so no rim-falloff test (a matte
     sphere's terminator test; a glossy rim brightens or darkens at will), and when the edges

@@ -1,25 +1,29 @@
-"""Each sphere's depth from its silhouette in every photo, along the shading's line of sight.
+"""Each sphere's depth from its silhouettes in the photos, at l·v = 0: the stage plane's depths.
 
-Equation (1) (Masselus et al. 2002, §5) fits a centre to the silhouette in three dimensions.
-Where the rim shows on one side only — the side towards the floor is never lit, and its edge
-is lost against a dark floor — the radius and a shift of the centre towards the lit arc trade
-against each other, and the depth (R / sin of the outline's half-angle) is poor: on issue 10's
-stage A, 13–19 mm off for the 15 px front spheres, whatever their light.  The shading pins the
-line of sight to a hundredth of a pixel (`ffls.lights.calibration`); along it the silhouette
-leaves one unknown, the depth: R / sin α, α the mean angle between the edge rays and the line
-of sight (`depth_along`).
+Equation (1) (Masselus et al. 2002, §5) fits a centre to the silhouette in three dimensions;
+its depth is R / sin α, α the half-angle of the outline's cone.  The stage's plane needs that
+depth to a millimetre or two (issue 10's stage A: 0.06° of tilt per millimetre between the
+front and the back pair), and three things stand in the way:
 
-The half-level edge (`ffls.lights.spheres.radial_edges`) of a lit sphere is itself biased by
-the limb's shading.  Just inside the rim the normal turns towards the camera as √(2δ/r) (δ
-pixels in from the rim, r the radius): a light with a component l·v towards the camera (v the
-unit vector from the sphere towards the camera) brightens the inside as √δ, steeper than the
-straight line the edge detector extrapolates to the rim, and the edge comes out inside the
-outline — the sphere too far; a light from behind the rim's plane (l·v < 0) darkens it, and
-the sphere comes out too near.  Measured photo by photo on issue stage A: 10–20 mm of depth
-per unit of l·v, on every sphere (`docs/benchmarks.md`, stop 11).  At l·v = 0 the √ term is
-gone, so the depth is the intercept at l·v = 0 of a robust straight line through each photo's
-depth against its l·v (`limb_intercept`).  Its standard error comes from the photos' own
-scatter about that line, and so includes what each photo's edges get wrong.
+* **The limb's shading.**  Just inside the rim the normal turns towards the camera as
+  √(2δ/r) (δ pixels in from the rim, r the radius): a light with a component l·v towards the
+  camera (v the unit vector from the sphere towards the camera) brightens the inside as √δ,
+  steeper than the straight line the edge detector extrapolates to the rim, and the edge comes
+  out inside the outline — the sphere too far; a light from behind the rim's plane (l·v < 0)
+  darkens it, and the sphere comes out too near.  Measured photo by photo on issue stage A:
+  10–20 mm of depth per unit of l·v, on every sphere (`docs/benchmarks.md`, stop 11).  At
+  l·v = 0 the √ term is gone: the depth is taken there, each photo's edges at the angle
+  α₀ + β (l·v) from the centre's ray.
+* **The blur.**  Even at l·v = 0 the half-level crossing lies 0.02–0.03 px inside the
+  outline: the blurred rim's slope and the outline's curvature (`ffls.lights.silhouette.
+  blur_shift`, which the edges here are corrected by).  The depth error it leaves grows as
+  the depth over the radius squared, so a stage of spheres at different distances tilts.
+* **One-sided rims.**  The side towards the floor is never lit, and its edge is lost against a
+  dark floor: the arcs a photo shows trade the depth against a shift of the line of sight.
+  Photos lit from different sides show different arcs, so all of them fitted at once fix the
+  line of sight too (`silhouette_depth`); one photo's depth along a given line of sight
+  (`depth_along`) inherits that line's error (on stage A the object's light
+  pulls the shading's line of sight 0.08 px, and those depths 5 mm).
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
 
 from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels
 from ffls.display import luminance
@@ -42,16 +47,22 @@ FloatArray = NDArray[np.float64]
 
 # Fewer edge points than this in a photo leave its depth to the others (as `fit_sphere`).
 MIN_EDGE_POINTS = 12
-# The intercept needs at least this many photos' depths, spread over l·v by at least
-# `MIN_LIMB_SPREAD` (standard deviation): otherwise the line is extrapolated, not measured.
+# The depth at l·v = 0 needs at least this many photos' silhouettes, spread over l·v by at
+# least `MIN_LIMB_SPREAD` (standard deviation): otherwise it is extrapolated, not measured.
 MIN_PHOTOS = 5
 MIN_LIMB_SPREAD = 0.15
-# At most this many edge profiles a photo (`photo_depths`).
+# At most this many edge profiles a photo (`photo_edges`).
 MAX_PROFILES = 1500
-# Where the robust losses turn linear: the edge points' (pixels) and the photos' depths (in
-# units of their median absolute deviation).
+# Where the edge points' robust loss turns linear (pixels).
 EDGE_LOSS_PX = 0.3
-PHOTO_LOSS_MAD = 1.5
+# How far a blur-corrected edge moves with where the outline falls on the pixel grid (pixels of
+# radius; exact renders of discs, `tests/test_silhouette.py`): the floor of a silhouette
+# depth's standard error.
+EDGE_PHASE_PX = 0.01
+# `silhouette_depth`: fits, the photos' weights renewed after each; a photo whose edges sit
+# this many times the photos' median residual off the others' weighs a half.
+PHOTO_ROUNDS = 4
+PHOTO_LOSS_MEDIANS = 2.0
 
 
 def depth_along(edge_px: ArrayLike, line_of_sight: ArrayLike, radius: float, K: ArrayLike,
@@ -83,46 +94,18 @@ def depth_along(edge_px: ArrayLike, line_of_sight: ArrayLike, radius: float, K: 
     return float(radius / np.sin(alpha))
 
 
-def limb_intercept(depths: ArrayLike, limb: ArrayLike) -> tuple[float, float, float] | None:
-    """Robust straight line depth ≈ d₀ + β (l·v) through the photos; (d₀, its standard error,
-    β), or None when the photos are too few or too alike in l·v to fix it.
-
-    Iteratively reweighted least squares with Cauchy weights at `PHOTO_LOSS_MAD` × the
-    residuals' median absolute deviation (a photo whose edges met the object or a shadow —
-    tens of millimetres off — counts for next to nothing); the standard error is the weighted
-    residuals' scatter propagated to d₀.
-    """
-    z = np.asarray(depths, dtype=np.float64)
-    x = np.asarray(limb, dtype=np.float64)
-    ok = np.isfinite(z) & np.isfinite(x)
-    z, x = z[ok], x[ok]
-    if len(z) < MIN_PHOTOS or np.std(x) < MIN_LIMB_SPREAD:
-        return None
-    A = np.stack([np.ones_like(x), x], axis=1)
-    w = np.ones_like(z)
-    coef = np.zeros(2)
-    for _ in range(20):
-        sw = np.sqrt(w)
-        coef = np.linalg.lstsq(A * sw[:, None], z * sw, rcond=None)[0]
-        res = z - A @ coef
-        scale = max(1.4826 * float(np.median(np.abs(res))), 1e-12 * max(abs(coef[0]), 1.0))
-        w = 1.0 / (1.0 + (res / (PHOTO_LOSS_MAD * scale)) ** 2)
-    res = z - A @ coef
-    dof = max(len(z) - 2, 1)
-    sigma2 = float(np.sum(w * res ** 2) / dof)
-    cov = sigma2 * np.linalg.inv((A * w[:, None]).T @ A)
-    return float(coef[0]), float(np.sqrt(max(cov[0, 0], 0.0))), float(coef[1])
-
-
-def photo_depths(
+def photo_edges(
     images: Sequence[ArrayLike],
     lights: Sequence[ArrayLike | None],
     center: ArrayLike,
     radius: float,
     K: ArrayLike,
     distortion: ArrayLike | None = None,
-) -> tuple[FloatArray, FloatArray]:
-    """Each photo's silhouette depth along the line of sight through `center`, and its l·v.
+    blur_corrected: bool = True,
+) -> tuple[list[FloatArray | None], FloatArray]:
+    """Each photo's silhouette points about the outline of the sphere at `center`, freed of
+    the blur's bias (`ffls.lights.silhouette.blur_shift`; ``blur_corrected=False``: the plain
+    half-level points), and its l·v.
 
     Parameters
     ----------
@@ -134,8 +117,9 @@ def photo_depths(
 
     Returns
     -------
-    depths : (J,) float — NaN where the photo's rim gives too few edge points.
-    limb : (J,) float — l·v.
+    edges : J arrays (P_j, 2) of sub-pixel edge points (u, v), None where the photo has no
+        light or its rim gives fewer than `MIN_EDGE_POINTS`.
+    limb : (J,) float — l·v, NaN where the photo has no light.
     """
     c = np.asarray(center, dtype=np.float64)
     u, v, r = outline_circle(c, radius, K, distortion)
@@ -146,7 +130,7 @@ def photo_depths(
     centre_px = rays_to_pixels(c[None], K, distortion)[0]
     to_camera = -normalize(c)
     reach = r + profile_half_width(r) + 3.0
-    depths = np.full(len(images), np.nan)
+    edges: list[FloatArray | None] = [None] * len(images)
     limb = np.full(len(images), np.nan)
     window = None
     for j, (img, light) in enumerate(zip(images, lights, strict=True)):
@@ -162,16 +146,104 @@ def photo_depths(
         lum = np.asarray(luminance(np.asarray(img[rows, cols])), dtype=np.float64)
         pts, _ = radial_edges(lum, (u - i0, v - j0, r),
                               center_px=(centre_px[0] - i0, centre_px[1] - j0),
-                              outline=outline - np.array([i0, j0]))
+                              outline=outline - np.array([i0, j0]),
+                              blur_corrected=blur_corrected)
         limb[j] = float(np.dot(normalize(np.asarray(light, dtype=np.float64)), to_camera))
         if len(pts) >= MIN_EDGE_POINTS:
-            depths[j] = depth_along(pts + np.array([i0, j0]), c, radius, K, distortion)
-    return depths, limb
+            edges[j] = pts + np.array([i0, j0])
+    return edges, limb
+
+
+def silhouette_depth(
+    edges: Sequence[ArrayLike | None],
+    limb: ArrayLike,
+    line_of_sight: ArrayLike,
+    radius: float,
+    K: ArrayLike,
+    distortion: ArrayLike | None = None,
+) -> tuple[float, float, float, int] | None:
+    """The depth at l·v = 0 from every photo's silhouette at once, the line of sight with it.
+
+    Every edge ray of photo j makes the angle α₀ + β (l·v)ⱼ with the axis (eq. (1), with the
+    limb's term of the module docstring); the axis (two angles about `line_of_sight`), α₀ and
+    β are one least-squares fit over all edge points (Cauchy loss at `EDGE_LOSS_PX`), each
+    photo weighed by how well its edges follow the others' (Cauchy at `PHOTO_LOSS_MEDIANS` ×
+    the photos' median of their median absolute residual: a photo whose rim met a shadow or
+    the object counts little), `PHOTO_ROUNDS` times.  The depth is R / sin α₀.
+
+    Parameters
+    ----------
+    edges : J arrays (P_j, 2) of edge points, or None (`photo_edges`).
+    limb : (J,) — each photo's l·v.
+    line_of_sight : (3,) — the centre the axis starts from, camera frame.
+    radius : float — capture units; K : (3, 3); distortion : (5,) or None.
+
+    Returns
+    -------
+    (depth, its standard error, depth per unit l·v, photos) in capture units, or None when
+    fewer than `MIN_PHOTOS` photos have edges, their l·v are too alike (`MIN_LIMB_SPREAD`), or
+    the fit fails.  The standard error is the photos' scatter about the fit (each photo's
+    median residual) carried to α₀ by a weighted straight line in l·v, and `EDGE_PHASE_PX` of
+    image radius that no number of photos averages away.
+    """
+    x_all = np.asarray(limb, dtype=np.float64)
+    used = [j for j, pts in enumerate(edges) if pts is not None and np.isfinite(x_all[j])]
+    x_photo = x_all[used]
+    if len(used) < MIN_PHOTOS or np.std(x_photo) < MIN_LIMB_SPREAD:
+        return None
+    rays = [pixels_to_rays(np.asarray(edges[j], dtype=np.float64).reshape(-1, 2), K,
+                           distortion) for j in used]
+    photo = np.concatenate([np.full(len(r), i) for i, r in enumerate(rays)])
+    rays_all = np.concatenate(rays)
+    x = x_photo[photo]
+    start = np.asarray(line_of_sight, dtype=np.float64)
+    axis0 = normalize(start)
+    t1 = normalize(np.cross(axis0, [0.0, 1.0, 0.0] if abs(axis0[1]) < 0.9 else [1.0, 0.0, 0.0]))
+    t2 = np.cross(axis0, t1)
+    focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
+    norm = float(np.linalg.norm(start))
+    alpha_start = float(np.arcsin(radius / norm)) if norm > radius else \
+        float(np.median(np.arccos(np.clip(rays_all @ axis0, -1.0, 1.0))))
+
+    def residual_px(p: FloatArray) -> FloatArray:
+        axis = normalize(axis0 + p[0] * t1 + p[1] * t2)
+        return focal * (np.arccos(np.clip(rays_all @ axis, -1.0, 1.0)) - (p[2] + p[3] * x))
+
+    weight = np.ones(len(used))
+    p = np.array([0.0, 0.0, alpha_start, 0.0])
+    res = residual_px(p)
+    for _ in range(PHOTO_ROUNDS):
+        sw = np.sqrt(weight[photo])
+        try:
+            sol = least_squares(lambda q, sw=sw: sw * residual_px(q), p, loss="cauchy",
+                                f_scale=EDGE_LOSS_PX, x_scale=np.full(4, 1.0 / focal))
+        except ValueError:  # residuals not finite at the start
+            return None
+        if not np.all(np.isfinite(sol.x)):
+            return None
+        p = sol.x
+        res = residual_px(p)
+        med = np.array([np.median(np.abs(res[photo == i])) for i in range(len(used))])
+        scale = max(float(np.median(med)), 1e-12)
+        weight = 1.0 / (1.0 + (med / (PHOTO_LOSS_MEDIANS * scale)) ** 2)
+    alpha = float(p[2])
+    if not 0.0 < alpha < 0.5 * np.pi:
+        return None
+    depth = float(radius / np.sin(alpha))
+    ddepth = -radius * np.cos(alpha) / np.sin(alpha) ** 2  # d depth / d α
+    offsets = np.array([np.median(res[photo == i]) for i in range(len(used))]) / focal
+    A = np.stack([np.ones_like(x_photo), x_photo], axis=1)
+    sigma2 = float(np.sum(weight * offsets ** 2) / max(len(used) - 2, 1))
+    cov = sigma2 * np.linalg.inv((A * weight[:, None]).T @ A)
+    # The photos' scatter, and the edges' error no number of photos averages away: where the
+    # outline falls on the pixel grid (`EDGE_PHASE_PX`).
+    se = abs(ddepth) * float(np.sqrt(max(cov[0, 0], 0.0) + (EDGE_PHASE_PX / focal) ** 2))
+    return depth, se, float(ddepth * p[3]), len(used)
 
 
 def outline_ring_pixels(circles: Sequence[Sequence[float]], shape: tuple[int, int],
                         margin_px: float = 3.0) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
-    """(rows, cols) of the band around each image circle (u, v, r) that `photo_depths`
+    """(rows, cols) of the band around each image circle (u, v, r) that `photo_edges`
     samples — the edge profiles' reach either side of the outline, bilinear neighbours and
     `margin_px` for the calibration's move of the centre included."""
     H, W = shape

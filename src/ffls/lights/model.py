@@ -6,17 +6,17 @@ really records:
 
     Iₚ = Σⱼ wⱼ max(0, Nⱼ · g) + a + κ max(0, g · up) Fₚ + κ ρ |g| Gₚ
 
-with the sum over the sub-pixel rays j of the pixel footprint (`ffls.lights.spheres.Footprint`), an
-optional constant a (ambient light, black level) and the floor bounce: a floor of albedo κ lit
-by the same light sends radiance ∝ κ (g · up) onto the sphere's lower half, Fₚ being the form
-factor of the lit floor seen from the pixel — (1 − N·up)/2 for the whole plane below (the
-sphere-to-plane form factor; Sillion & Puech, *Radiosity and Global Illumination*, 1994) minus
-the ellipse of the sphere's own shadow (`bounce_factor`); Gₚ is its second order, the light the
-sphere (albedo ρ) throws on the floor at its foot and gets back (`second_bounce_factor`, held at
-the light and |g| of the linear start; 2.5 % of the scale on the lower half under a low light
-on a floor of albedo 0.3).  The bounce's strength follows the light (g · up) and κ is
-calibrated once per capture: free per photo it would trade places with a tilt of L, which on
-the lit side it mimics exactly.
+with the sum over the sub-pixel rays j of the pixel footprint
+(`ffls.lights.footprint.Footprint`), an optional constant a (ambient light, black level) and the
+floor bounce: a floor of albedo κ lit by the same light sends radiance ∝ κ (g · up) onto the
+sphere's lower half, Fₚ being the form factor of the lit floor seen from the pixel — (1 − N·up)/2
+for the whole plane below (the sphere-to-plane form factor; Sillion & Puech, *Radiosity and
+Global Illumination*, 1994) minus the ellipse of the sphere's own shadow (`bounce_factor`); Gₚ is
+its second order, the light the sphere (albedo ρ) throws on the floor at its foot and gets back
+(`second_bounce_factor`, held at the light and |g| of the linear start; 2.5 % of the scale on the
+lower half under a low light on a floor of albedo 0.3).  The bounce's strength follows the light
+(g · up) and κ is calibrated once per capture: free per photo it would trade places with a tilt
+of L, which on the lit side it mimics exactly.
 
 **All spheres of a photo** then share one light, fitted jointly to every sphere's pixels
 (`ffls.lights.joint`: the near-light model, the neighbouring spheres' light, figure 5's

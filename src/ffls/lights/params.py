@@ -15,8 +15,9 @@ from dataclasses import asdict, dataclass
 # Bump when the estimates change for the same inputs (invalidates the per-photo cache).
 # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means;
 # 6: a two-sphere near light checked against the capture's distance; neighbouring spheres;
-# 7: a sphere that fits clearly worse than the others weighs less in the joint fit
-LIGHTS_VERSION = 7
+# 7: a sphere that fits clearly worse than the others weighs less in the joint fit;
+# 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected
+LIGHTS_VERSION = 8
 
 
 @dataclass(frozen=True)
@@ -101,9 +102,9 @@ class LightsParams:
     kinds : tuple of (u, v, kind) or None — per circle hint (``[spheres] kinds`` with
         ``circles``); each sphere takes the kind of the hint nearest its circle.
     one_ray_pixels : int — at most this many pixels of a sphere large enough to be modelled
-        one ray a pixel (`ffls.lights.spheres.sphere_pixels`, from 64 px radius): the fits' cost
-        grows with it and their noise falls as its square root.  At 1000 a 12-MP shoot takes
-        2.9–3.5 times its decoding read in colour, 1.8 times read by its JPEG luma
+        one ray a pixel (`ffls.lights.sphere_pixels.sphere_pixels`, from 64 px radius): the
+        fits' cost grows with it and their noise falls as its square root.  At 1000 a 12-MP
+        shoot takes 2.9–3.5 times its decoding read in colour, 1.8 times read by its JPEG luma
         (`jpeg_luma`).  Read one pixel each (``cell_samples = 1``), the issue's
         upscaled 12-MP recipe gave median 0.209° at 1000 and 0.133° at 6000 for about five
         times the fits' cost; read as cell means, 0.093° at 1000 (`docs/benchmarks.md`,
@@ -113,7 +114,7 @@ class LightsParams:
     cell_samples : int — each of those thinned pixels is read as the mean of this many
         squared image samples over its lattice cell (1: the pixel alone), so that the fits
         see most of the photo's information at the cost of `one_ray_pixels` rays
-        (`ffls.lights.spheres.sphere_pixels`).
+        (`ffls.lights.sphere_pixels.sphere_pixels`).
     jpeg_luma : bool — read the photos of matte spheres by their JPEG luma alone when the
         capture allows it (`ffls.imaging.luma.check_luma`): five times faster to decode at
         12 MP, the same luminance for neutral spheres under a white light.

@@ -8,7 +8,7 @@ that best matches it, `outline_circle`).  ffls adds what the paper leaves to the
 * **sub-pixel edges**: half-level crossings along radial profiles of the percentile image,
   between the local levels inside and outside the outline, so that a dim rim still yields an
   unbiased edge (`radial_edges`), refined about the projected outline of the fitted sphere
-  (`outline_edges`);
+  (`outline_edges`), optionally freed of the blur's second-order bias (`blur_shift`);
 * **circles refined** on those edges (`refine_circle`, Kåsa's algebraic fit `fit_circle`), for
   the candidates of `ffls.lights.candidates`.
 
@@ -110,6 +110,7 @@ def radial_edges(
     step: float | None = None,
     min_contrast: float = 0.3,
     max_rim_falloff: float = 0.1,
+    blur_corrected: bool = False,
 ) -> tuple[FloatArray, FloatArray]:
     """Sub-pixel silhouette points along radial profiles (a one-dimensional edge detector).
 
@@ -138,6 +139,9 @@ def radial_edges(
         fraction per pixel are dropped: there the terminator meets the rim (the side never lit
         by a light above the floor), the edge profile is not a step, and its half-level point
         lies inside the true outline.
+    blur_corrected : bool — move each crossing by the second-order terms of the blurred edge
+        (`blur_shift`): the blur's interaction with the levels' slopes and the outline's
+        curvature, which put the plain half-level point a few hundredths of a pixel inside.
 
     Returns
     -------
@@ -195,7 +199,56 @@ def radial_edges(
     with np.errstate(divide="ignore", invalid="ignore"):
         frac = np.where(p0 != p1, p0 / (p0 - p1), 0.5)
     tc = t[k] + frac * step
+    if blur_corrected:
+        tc = tc + blur_shift(t, prof[good], tc, (lin[0][good], lin[1][good]),
+                             (lout[0][good], lout[1][good]), r, half_width * 4 / 7)
     return outline[good] + dirs[good] * tc[:, None], contrast[good].astype(np.float64)
+
+
+def edge_blur_variance(t: FloatArray, profiles: FloatArray, crossings: FloatArray,
+                       lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatArray],
+                       reach: float) -> float:
+    """The blur's variance (px²) along the profiles: the median over them of the second
+    moment, about each crossing, of the step's own density — minus the profile's derivative
+    less the local slopes, over the step height — within `reach` px of the crossing.
+
+    It is all the edge's spread: the optics' and the sensor's, a renderer's pixel filter, and
+    the bilinear sampling of the profile (1/6 px² on average over sub-pixel positions).
+    """
+    mid = 0.5 * (t[1:] + t[:-1])
+    derivative = np.diff(profiles, axis=1) / np.diff(t)[None]
+    height = lin[0] - lout[0]
+    slope = np.where(mid[None] < crossings[:, None], lin[1][:, None], lout[1][:, None])
+    density = -(derivative - slope) / height[:, None]
+    offset = mid[None] - crossings[:, None]
+    density = np.where(np.abs(offset) <= reach, density, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        variance = np.sum(density * offset ** 2, axis=1) / np.sum(density, axis=1)
+    variance = variance[np.isfinite(variance) & (variance > 0)]
+    return float(np.median(variance)) if len(variance) else 0.0
+
+
+def blur_shift(t: FloatArray, profiles: FloatArray, crossings: FloatArray,
+               lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatArray],
+               radius_px: float, reach: float) -> FloatArray:
+    """(P,) px to add to each half-level crossing (outwards) for the blur's second-order terms.
+
+    A step of height Δ = a_in − a_out at t = 0 (t outwards along the profile) with straight
+    levels a_in + b_in t inside and a_out + b_out t outside, blurred by a kernel of variance
+    σ², crosses the half-level line at t* = −σ² (b_in − b_out) / Δ: the blurred slope inside
+    leaks across the edge (to first order in σ² and the slopes; a Taylor expansion of the
+    blurred profile about the edge).  A lit rim at l·v = 0 is brightest at the outline and
+    dims inwards as 1 − δ/r, so b_in = a_in / r and the crossing lies σ²/r inside.  The
+    outline's curvature adds σ²/(2r): the half-level contour of a blurred disc of radius r is
+    r − σ²/(2r).  On exact renders of a 14–16 px sphere (σ² ≈ 0.3 px²) the two put the
+    half-level crossing 0.02–0.03 px inside — a depth 1.5–2 mm too far at 1.2 m — and a
+    sphere's error grows as its depth over its radius squared, so a stage of spheres at
+    different distances tilts by it.  σ² is the profiles' own (`edge_blur_variance`).
+    """
+    var = edge_blur_variance(t, profiles, crossings, lin, lout, reach)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope_term = (lin[1] - lout[1]) / (lin[0] - lout[0])
+    return var * (np.nan_to_num(slope_term) + 0.5 / max(radius_px, 1e-9))
 
 
 def sign_step(lin: tuple[FloatArray, FloatArray], lout: tuple[FloatArray, FloatArray]

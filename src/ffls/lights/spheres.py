@@ -174,8 +174,9 @@ class Sphere:
     excluded : list of (row, col) — pixels inside the outline that do not show the sphere
         (something in front of it; see `ffls.lights.sphere_pixels.occluded_pixels`), left
         out of every fit.
-    limb_depth : (depth, standard error) or None — the silhouette's depth along the line of
-        sight of `center`, photo by photo at l·v = 0 (`ffls.lights.limb`), capture units.
+    limb_depth : (depth, standard error) or None — the silhouettes' depth at l·v = 0 from
+        all photos at once (`ffls.lights.limb.silhouette_depth`), taken along the line of
+        sight of `center` by the stage plane (`frame_centers`), capture units.
     """
 
     center: FloatArray
@@ -301,16 +302,18 @@ def frame_centers(spheres: Sequence[Sphere],
     calibration; R when not calibrated).  Generalisation grid: stage tilt 0.25° → 0.06° with six
     spheres, 0.58° → 0.10° on a bright floor, 0.012° → 0.007° direct only.
 
-    When every sphere also carries its depth from the silhouettes photo by photo at l·v = 0
-    (``limb_depth``, `ffls.lights.limb`; the calibration sets it when the shading left a depth
-    at the bound of its move), the plane takes the mean of that depth and the one above.  At
-    the bound the shading's depth is no measurement: on issue 10's stage A the object's light,
-    which the model lacks, pulls the front spheres' depths there even when started at the
-    truth (without the object the bound only clips a silhouette start a radius off;
-    `docs/benchmarks.md`, stop 12), and the limb depths' own errors (edge biases of a few
-    hundredths of a pixel) are independent of it.  All spheres or none:
-    the limb depths share a bias of their own, and a plane through depths of both kinds would
-    tilt by the difference.  The light fits keep the calibrated centres.
+    When every sphere carries its depth from the silhouettes of all photos at l·v = 0
+    (``limb_depth``, `ffls.lights.limb.silhouette_depth`, with its standard error; the
+    calibration sets it on every sphere or none), each centre's depth is the inverse-variance
+    mean of that and the one above, whose error is then measured on the capture
+    (`depth_disagreement`): light the model lacks pulls the shading's depth by an amount no
+    residual shows (on issue 10's stage A the object's light pulls the front spheres' to the
+    bound of their move, 5–18 mm; direct light alone leaves it within 0.1 mm), and where the
+    two kinds disagree beyond the silhouettes' own error, the excess is the shading's.  A
+    depth error from an image grows as depth over image radius, so the excess is τ z/r, τ in
+    pixels; the silhouettes are brought to the shading's common level first, so that the
+    weights, which differ from sphere to sphere, do not tilt the plane by the offset between
+    the kinds.  The light fits keep the calibrated centres.
 
     Parameters
     ----------
@@ -318,26 +321,79 @@ def frame_centers(spheres: Sequence[Sphere],
         ``limb_depth`` optional).
     relative_rms : (K,) each sphere's calibration residual, optional.
     """
-    out = []
     rel = list(relative_rms) if relative_rms is not None else [None] * len(spheres)
-    with_limb = bool(spheres) and all(
-        s.limb_depth is not None and np.isfinite(s.limb_depth[0]) for s in spheres)
+    sight, depth, variance = [], [], []
     for s, rr in zip(spheres, rel, strict=True):
         c = np.asarray(s.center, dtype=np.float64)
         z_cal = float(np.linalg.norm(c))
-        z = z_cal
+        sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
+        z, var = z_cal, sigma_cal ** 2
         if s.silhouette_center is not None:
             z_sil = float(np.linalg.norm(np.asarray(s.silhouette_center, dtype=np.float64)))
             sigma_sil = z_sil * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
                 / max(float(s.circle_px[2]), 1e-9)
-            sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
             if np.isfinite(sigma_sil) and sigma_sil > 0 and sigma_cal > 0:
                 w = sigma_sil ** 2 / (sigma_sil ** 2 + sigma_cal ** 2)  # the calibrated weight
                 z = w * z_cal + (1.0 - w) * z_sil
-        if with_limb:
-            z = 0.5 * (z + float(s.limb_depth[0]))
-        out.append(c / z_cal * z)
-    return np.array(out)
+                var = w * sigma_cal ** 2
+        sight.append(c / z_cal)
+        depth.append(z)
+        variance.append(var)
+    depth_arr, var_arr = np.array(depth), np.array(variance)
+    with_limb = len(spheres) >= 3 and all(
+        s.limb_depth is not None and np.all(np.isfinite(s.limb_depth)) for s in spheres)
+    if with_limb:
+        z_limb = np.array([float(s.limb_depth[0]) for s in spheres])
+        se = np.array([max(float(s.limb_depth[1]), 1e-9 * z) for s, z in zip(spheres, z_limb,
+                                                                            strict=True)])
+        per_px = z_limb / np.array([max(float(s.circle_px[2]), 1e-9) for s in spheres])
+        tau, offset = depth_disagreement(depth_arr - z_limb, se, per_px)
+        var_shading = var_arr + (tau * per_px) ** 2
+        w = se ** 2 / (se ** 2 + var_shading)  # the shading's weight
+        depth_arr = w * depth_arr + (1.0 - w) * (z_limb + offset)
+    return np.array(sight) * depth_arr[:, None]
+
+
+def depth_disagreement(difference: ArrayLike, standard_error: ArrayLike,
+                       depth_per_px: ArrayLike) -> tuple[float, float]:
+    """The excess error τ (pixels) of one kind of depth over another whose standard errors
+    are known, and the common offset between them, by maximum likelihood.
+
+    Model: differenceₖ = μ + eₖ, eₖ ~ N(0, σₖ² + τ² sₖ²) — σₖ the known kind's standard
+    error, sₖ the sphere's depth per pixel of image radius (z/r).  A random-effects model
+    (the meta-analysts' between-study variance, DerSimonian & Laird 1986, with its scale
+    per sphere): τ = 0 when the kinds agree as well as σ says, growing with what they don't.
+
+    Parameters
+    ----------
+    difference : (K,) — depths of the unknown-error kind minus the known kind's, capture units.
+    standard_error : (K,) — σₖ, capture units.  depth_per_px : (K,) — sₖ.
+
+    Returns
+    -------
+    (τ in pixels, μ in capture units).
+    """
+    from scipy.optimize import minimize_scalar
+
+    d = np.asarray(difference, dtype=np.float64)
+    var0 = np.asarray(standard_error, dtype=np.float64) ** 2
+    scale2 = np.asarray(depth_per_px, dtype=np.float64) ** 2
+
+    def weighted_offset(tau: float) -> tuple[FloatArray, float]:
+        v = var0 + tau ** 2 * scale2
+        return v, float(np.sum(d / v) / np.sum(1.0 / v))
+
+    def neg_log_likelihood(log_tau: float) -> float:
+        v, mu = weighted_offset(float(np.exp(log_tau)))
+        return 0.5 * float(np.sum(np.log(v) + (d - mu) ** 2 / v))
+
+    # τ from a thousandth of a pixel (no excess) to a pixel (a silhouette's worth).
+    best = minimize_scalar(neg_log_likelihood, bounds=(np.log(1e-4), np.log(1.0)),
+                           method="bounded")
+    tau = float(np.exp(best.x))
+    if neg_log_likelihood(np.log(1e-4)) <= best.fun:
+        tau = 0.0
+    return tau, weighted_offset(tau)[1]
 
 
 def fit_sphere(
