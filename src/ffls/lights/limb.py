@@ -57,7 +57,7 @@ MAX_PROFILES = 1500
 EDGE_LOSS_PX = 0.3
 # How far a blur-corrected edge moves with where the outline falls on the pixel grid (pixels of
 # radius; exact renders of discs, `tests/test_silhouette.py`): the floor of a silhouette
-# depth's standard error.
+# depth's standard error at the blur of a photo of the profiles' shortest reach.
 EDGE_PHASE_PX = 0.01
 # `silhouette_depth`: fits, the photos' weights renewed after each; a photo whose edges sit
 # this many times the photos' median residual off the others' weighs a half.
@@ -184,7 +184,8 @@ def silhouette_depth(
     fewer than `MIN_PHOTOS` photos have edges, their l·v are too alike (`MIN_LIMB_SPREAD`), or
     the fit fails.  The standard error is the photos' scatter about the fit (each photo's
     median residual) carried to α₀ by a weighted straight line in l·v, and `EDGE_PHASE_PX` of
-    image radius that no number of photos averages away.
+    image radius that no number of photos averages away (times the square of the profiles'
+    reach over its shortest, for a photo blurred as a large sphere's reach expects).
     """
     x_all = np.asarray(limb, dtype=np.float64)
     used = [j for j, pts in enumerate(edges) if pts is not None and np.isfinite(x_all[j])]
@@ -236,8 +237,13 @@ def silhouette_depth(
     sigma2 = float(np.sum(weight * offsets ** 2) / max(len(used) - 2, 1))
     cov = sigma2 * np.linalg.inv((A * weight[:, None]).T @ A)
     # The photos' scatter, and the edges' error no number of photos averages away: where the
-    # outline falls on the pixel grid (`EDGE_PHASE_PX`).
-    se = abs(ddepth) * float(np.sqrt(max(cov[0, 0], 0.0) + (EDGE_PHASE_PX / focal) ** 2))
+    # outline falls on the pixel grid (`EDGE_PHASE_PX`), at the blur the profiles' reach is made
+    # for; a larger reach is made for a wider blur (`profile_half_width`), whose variance the
+    # second-order correction's remainder grows with.  Upscaled 12-MP renders: edges 0.6–0.8 px
+    # inside after the correction, 5–7 mm of depth.
+    r_px = focal * np.tan(alpha)
+    floor_px = EDGE_PHASE_PX * (profile_half_width(r_px) / profile_half_width(0.0)) ** 2
+    se = abs(ddepth) * float(np.sqrt(max(cov[0, 0], 0.0) + (floor_px / focal) ** 2))
     return depth, se, float(ddepth * p[3]), len(used)
 
 
