@@ -32,8 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ffls.conventions import normalize
 from ffls.imaging.linear import load_radiance
+from ffls.lights.calibration import light_towards
+from ffls.lights.lightsfile import entry_from_dict
 from ffls.lights.limb import photo_edges, silhouette_depth
 from ffls.lights.spheres import Sphere, frame_centers
 
@@ -45,19 +46,6 @@ def plane_normal(points: np.ndarray) -> np.ndarray:
 def tilt_deg(points: np.ndarray, truth: np.ndarray) -> float:
     return float(np.degrees(np.arccos(min(1.0, abs(float(plane_normal(points)
                                                             @ plane_normal(truth)))))))
-
-
-def towards_lights(lights: dict, center: np.ndarray) -> list[np.ndarray | None]:
-    """Unit directions from `center` to each accepted photo's light (None: rejected)."""
-    out: list[np.ndarray | None] = []
-    for e in lights["lights"]:
-        if e.get("status") != "ok":
-            out.append(None)
-        elif e.get("position_camera") is not None:
-            out.append(normalize(np.asarray(e["position_camera"], dtype=np.float64) - center))
-        else:
-            out.append(np.asarray(e["direction_camera"], dtype=np.float64))
-    return out
 
 
 def capture_row(folder: Path) -> str | None:
@@ -75,11 +63,13 @@ def capture_row(folder: Path) -> str | None:
                        for s in spheres]]
     z_true = np.linalg.norm(true_c, axis=1)
     rms = (lights.get("calibration") or {}).get("relative_rms")
+    entries = [entry_from_dict(e) for e in lights["lights"]]
     depths: dict[bool, list[float]] = {False: [], True: []}
     for s in spheres:
         for corrected in (False, True):
-            edges, limb = photo_edges(images, towards_lights(lights, s.center), s.center,
-                                      s.radius, K, blur_corrected=corrected)
+            towards = [light_towards(e, s.center) for e in entries]
+            edges, limb = photo_edges(images, towards, s.center, s.radius, K,
+                                      blur_corrected=corrected)
             fit = silhouette_depth(edges, limb, s.center, s.radius, K)
             depths[corrected].append(np.nan if fit is None else fit[0])
     sight = np.array([s.center / np.linalg.norm(s.center) for s in spheres])

@@ -405,7 +405,7 @@ def calibrate_spheres(
         fit = silhouette_depth(edges, cosines, sph.center, sph.radius, current.K,
                                current.distortion)
         if fit is not None and np.isfinite(fit[0]) and fit[0] > sph.radius:
-            limbs[k] = [fit[0], fit[1], fit[2], fit[3]]
+            limbs[k] = list(fit)
     # Three spheres or more: the plane is the centres' (with fewer it comes from the floor).
     use_limb = K >= 3 and all(x is not None for x in limbs)
     if use_limb:

@@ -195,6 +195,11 @@ def silhouette_depth(
     rays = [pixels_to_rays(np.asarray(edges[j], dtype=np.float64).reshape(-1, 2), K,
                            distortion) for j in used]
     photo = np.concatenate([np.full(len(r), i) for i, r in enumerate(rays)])
+    bounds = np.cumsum([len(r) for r in rays])[:-1]  # where one photo's edges end
+
+    def photo_medians(values: FloatArray) -> FloatArray:
+        return np.array([np.median(v) for v in np.split(values, bounds)])
+
     rays_all = np.concatenate(rays)
     x = x_photo[photo]
     start = np.asarray(line_of_sight, dtype=np.float64)
@@ -212,7 +217,6 @@ def silhouette_depth(
 
     weight = np.ones(len(used))
     p = np.array([0.0, 0.0, alpha_start, 0.0])
-    res = residual_px(p)
     for _ in range(PHOTO_ROUNDS):
         sw = np.sqrt(weight[photo])
         try:
@@ -224,7 +228,7 @@ def silhouette_depth(
             return None
         p = sol.x
         res = residual_px(p)
-        med = np.array([np.median(np.abs(res[photo == i])) for i in range(len(used))])
+        med = photo_medians(np.abs(res))
         scale = max(float(np.median(med)), 1e-12)
         weight = 1.0 / (1.0 + (med / (PHOTO_LOSS_MEDIANS * scale)) ** 2)
     alpha = float(p[2])
@@ -232,7 +236,7 @@ def silhouette_depth(
         return None
     depth = float(radius / np.sin(alpha))
     ddepth = -radius * np.cos(alpha) / np.sin(alpha) ** 2  # d depth / d α
-    offsets = np.array([np.median(res[photo == i]) for i in range(len(used))]) / focal
+    offsets = photo_medians(res) / focal
     A = np.stack([np.ones_like(x_photo), x_photo], axis=1)
     sigma2 = float(np.sum(weight * offsets ** 2) / max(len(used) - 2, 1))
     cov = sigma2 * np.linalg.inv((A * weight[:, None]).T @ A)
