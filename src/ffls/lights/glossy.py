@@ -34,7 +34,12 @@ reflectance and is often clipped).
 A highlight of a few pixels (a sharp lobe on a small sphere) is centred by the vertex of a quadric
 fitted to its logarithm (`_quadric_peak_normal`): the centroid of the pixels above half its peak
 is quantised (one pixel: ±0.5 px); on the generalisation grid's glossy stage, at the true centres,
-the per-sphere median error fell from 0.71° to 0.16°.
+the per-sphere median error fell from 0.71° to 0.16°.  Then the lobe itself, a GGX microfacet
+highlight integrated over each pixel's square, is fitted to the 7 × 7 pixels about the peak
+(`ffls.lights.highlight_lobe`): towards the rim the quadric's round peak is not the squeezed,
+one-sided lobe's.  On the same stage (three captures, 192 highlights at the true centres) the
+per-sphere errors' 90th percentile fell from 0.53–0.62° to 0.29–0.41°, the worst from 1.7–3.8°
+to 0.5–1.3° (`docs/benchmarks.md`, stop 15).
 """
 
 from __future__ import annotations
@@ -48,6 +53,7 @@ from numpy.typing import NDArray
 
 from ffls.conventions import normalize, rays_to_pixels
 from ffls.lights.footprint import Footprint
+from ffls.lights.highlight_lobe import fit_lobe
 from ffls.lights.sphere_pixels import SpherePixels, sphere_pixels
 
 FloatArray = NDArray[np.float64]
@@ -109,6 +115,7 @@ def highlight_candidates(
     center_px_sigma: float = 0.25,
     max_candidates: int = 3,
     max_share: float = 0.15,
+    lobe: bool = True,
 ) -> list[Highlight]:
     """The compact bright blobs on one sphere, brightest first.
 
@@ -121,6 +128,8 @@ def highlight_candidates(
         Lambertian fit of the same pixels), so that its gradient does not shift the peak.
     center_px_sigma : float — the centre's standard error in pixels (for `sigma_rad`).
     max_share : float — a blob covering more than this share of the sphere is no highlight.
+    lobe : bool — centre a small unsaturated highlight by the microfacet lobe fitted to its
+        pixels (`ffls.lights.highlight_lobe.fit_lobe`; False: the quadric's vertex alone).
 
     Returns
     -------
@@ -153,6 +162,7 @@ def highlight_candidates(
     V = -normalize(P)
     cos_v = np.maximum(np.einsum("mk,mk->m", N, V), 0.05)
     r_px = float(K[0, 0]) * radius / max(float(np.linalg.norm(center)), 1e-300)
+    values_grid = sat_grid = None  # the lobe fit's view of the sphere (made when first needed)
     out = []
     for lab in range(1, n + 1):
         member = index[labels == lab]
@@ -194,6 +204,18 @@ def highlight_candidates(
                                           (r0, c0), center, radius, K, distortion)
             if n_peak is not None:
                 n_mean = n_peak
+            if lobe:
+                # Better still, the lobe itself fitted to the pixels about the peak
+                # (`ffls.lights.highlight_lobe`): towards the rim, where the lobe is squeezed
+                # and one-sided, the quadric's vertex is off by up to 3.7° of light.
+                if values_grid is None:
+                    values_grid = np.where(index >= 0, s[np.maximum(index, 0)], np.nan)
+                    sat_grid = np.where(index >= 0, sat[np.maximum(index, 0)], False)
+                start = reflect(-normalize(center + radius * n_mean), n_mean)
+                fit = fit_lobe(values_grid, sat_grid, (rows[top_i] - r0, cols[top_i] - c0),
+                               (r0, c0), center, radius, K, distortion, start)
+                if fit is not None:
+                    n_mean = fit.normal
         point = np.asarray(center, dtype=np.float64) + radius * n_mean
         view = -normalize(point)
         direction = reflect(view, n_mean)

@@ -16,8 +16,9 @@ from dataclasses import asdict, dataclass
 # 2: photo_format; 3: robust fit, glossy spheres; 4: crescent re-read; 5: cell means;
 # 6: a two-sphere near light checked against the capture's distance; neighbouring spheres;
 # 7: a sphere that fits clearly worse than the others weighs less in the joint fit;
-# 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected
-LIGHTS_VERSION = 8
+# 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected;
+# 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels
+LIGHTS_VERSION = 9
 
 
 @dataclass(frozen=True)
