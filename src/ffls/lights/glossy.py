@@ -37,9 +37,10 @@ is quantised (one pixel: ±0.5 px); on the generalisation grid's glossy stage, a
 the per-sphere median error fell from 0.71° to 0.16°.  Then the lobe itself, a GGX microfacet
 highlight integrated over each pixel's square, is fitted to the 7 × 7 pixels about the peak
 (`ffls.lights.highlight_lobe`): towards the rim the quadric's round peak is not the squeezed,
-one-sided lobe's.  On the same stage (three captures, 192 highlights at the true centres) the
-per-sphere errors' 90th percentile fell from 0.53–0.62° to 0.29–0.41°, the worst from 1.7–3.8°
-to 0.5–1.3° (`docs/benchmarks.md`, stop 15).
+one-sided lobe's.  On the same stage at 32 spp (four captures, 240 highlights at the true
+centres) the per-sphere errors' 90th percentile fell from 0.53–0.62° to 0.29–0.42° on three and
+rose from 0.39° to 0.46° on the fourth; the worst fell from 1.7–3.8° to 0.5–1.3° on three and
+stayed 4.8° on the fourth (`benchmarks/glossy_highlights.py`, `docs/benchmarks.md`, stop 15).
 """
 
 from __future__ import annotations

@@ -21,6 +21,15 @@ f_r = F D G / (4 cos θ_i cos θ_o), hence the 1/cos θ_o.  The unknowns are L (
 the start), the roughness α, and a scale and an offset (the diffuse shading left under the
 highlight), these two solved linearly for each trial (variable projection).
 
+The light is taken as distant over the window: across one pixel of a 3 cm sphere of 25 px
+image radius the normal turns by 2.3°, the direction to a lamp 1 m away by 0.07° (3 % of it),
+so the fitted L is the light as seen from the highlight's own point, where `mirror_normal`
+puts it.  `ffls.lights.glossy.highlight_candidates` fits only unclipped highlights of at most
+`SMALL_BLOB` pixels; a clipped one is centred by its saturated core.  On three of the grid's
+four 32-spp glossy captures this took the 90th percentile of the per-sphere errors from
+0.53–0.62° to 0.29–0.42° (on the fourth it rose, 0.39 → 0.46°; `benchmarks/glossy_highlights.py`,
+`docs/benchmarks.md` stop 15).
+
 Everything here is a pure function of arrays (camera frame).
 """
 
