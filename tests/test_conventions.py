@@ -166,3 +166,19 @@ def test_disc_picture_orientation_and_round_trip():
     # equal area: the cap θ ≤ 60° (half the hemisphere's area) maps to r² ≤ 0.5
     edge = cv.direction_to_disc(cv.direction_from_angles(60.0, 33.0))
     assert np.sum(edge**2) == pytest.approx(0.5)
+
+
+def test_tangent_basis_completes_a_right_handed_frame():
+    rng = np.random.default_rng(3)
+    dirs = cv.normalize(rng.standard_normal((200, 3)))
+    dirs = np.vstack([dirs, np.eye(3), -np.eye(3), cv.normalize([[0.9, 0.1, 0.0]])])
+    for d in dirs:
+        e1, e2 = cv.tangent_basis(d)
+        frame = np.stack([e1, e2, d])
+        np.testing.assert_allclose(frame @ frame.T, np.eye(3), atol=1e-12)
+        np.testing.assert_allclose(np.cross(e1, e2), d, atol=1e-12)  # right-handed
+    # The convention, written out: the x axis is the helper unless d is near it.
+    e1, e2 = cv.tangent_basis([0.0, 0.0, 1.0])
+    np.testing.assert_allclose([e1, e2], [[0, 1, 0], [-1, 0, 0]], atol=1e-15)
+    e1, e2 = cv.tangent_basis([1.0, 0.0, 0.0])
+    np.testing.assert_allclose([e1, e2], [[0, 0, 1], [0, -1, 0]], atol=1e-15)

@@ -59,6 +59,22 @@ def normalize(vectors: ArrayLike, axis: int = -1) -> FloatArray:
     return np.divide(v, norm, out=np.zeros_like(v), where=norm > 0)
 
 
+def tangent_basis(direction: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Two unit vectors (e1, e2) that make a unit `direction` d a right-handed orthonormal frame
+    (e1, e2, d): e1 = normalize(d × a), e2 = d × e1, with a the x axis unless d lies within
+    about 26° of it (|d_x| ≥ 0.9), then the y axis.  The light fits turn a direction by small
+    angles along e1 and e2; the figures draw circles about d with them.
+
+    Parameters
+    ----------
+    direction : (3,) array_like — unit vector (not normalised here).
+    """
+    d = np.asarray(direction, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = normalize(np.cross(d, helper))
+    return e1, np.cross(d, e1)
+
+
 def angle_between_deg(a: ArrayLike, b: ArrayLike) -> FloatArray:
     """Angle in degrees between direction vectors, accurate also for tiny angles.
 

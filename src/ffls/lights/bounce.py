@@ -18,16 +18,10 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import normalize
+from ffls.conventions import normalize, tangent_basis
 from ffls.lights.sphere_pixels import SpherePixels
 
 FloatArray = NDArray[np.float64]
-
-
-def _tangent_basis(d: FloatArray) -> tuple[FloatArray, FloatArray]:
-    helper = np.array([1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = normalize(np.cross(d, helper))
-    return e1, np.cross(d, e1)
 
 
 def _floor_kernel(P: FloatArray, N: FloatArray, X: FloatArray, up: FloatArray) -> NDArray:
@@ -101,7 +95,7 @@ def bounce_factor(
     C = np.asarray(center, dtype=np.float64)
     S0 = C - (radius / lu) * L  # shadow centre on the floor plane (x − C)·up = −R
     horizontal = L - lu * up
-    u1 = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else _tangent_basis(up)[0]
+    u1 = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else tangent_basis(up)[0]
     u2 = np.cross(up, u1)
     a, b = radius / lu, radius
     rho = np.sqrt((np.arange(n_rings) + 0.5) / n_rings)
@@ -129,7 +123,7 @@ def _second_bounce_at(points: FloatArray, normals: FloatArray, up: FloatArray, C
                       radius: float, L: FloatArray, n_sphere: int, n_angles: int,
                       n_radii: int, reach: float) -> FloatArray:
     """(P,) `second_bounce_factor` at surface points (P, 3) with unit normals (P, 3)."""
-    e1, e2 = _tangent_basis(up)
+    e1, e2 = tangent_basis(up)
     # The floor: polar about the contact point T.
     x, w = np.polynomial.legendre.leggauss(n_radii)
     s, ws = (x + 1.0) / 2.0, w / 2.0
@@ -220,7 +214,7 @@ def second_bounce_factor(
     up = normalize(np.asarray(up, dtype=np.float64))
     L = normalize(np.asarray(light, dtype=np.float64))
     horizontal = L - float(L @ up) * up
-    h = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else _tangent_basis(up)[0]
+    h = normalize(horizontal) if np.linalg.norm(horizontal) > 1e-9 else tangent_basis(up)[0]
     b = np.cross(up, h)
     n_z, n_a = SECOND_GRID
     theta = float(np.degrees(np.arccos(np.clip(L @ up, -1.0, 1.0))))

@@ -14,10 +14,9 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import StageFrame, normalize, stage_frame_from_spheres
+from ffls.conventions import StageFrame, normalize, stage_frame_from_spheres, tangent_basis
 from ffls.display import luminance
 from ffls.lights.bounce import (
-    _tangent_basis,
     bounce_factor,
     neighbour_bounce_factor,
     neighbour_shadow,
@@ -119,7 +118,7 @@ def refine_center(
     E1 = np.empty_like(D0)
     E2 = np.empty_like(D0)
     for j in range(J):
-        E1[j], E2[j] = _tangent_basis(D0[j])
+        E1[j], E2[j] = tangent_basis(D0[j])
     wR = np.asarray(inverse_distances, dtype=np.float64) * radius
     wts = sp.weights
     facing = params.emitter == "lambertian" and emitter_axes is not None and np.any(wR > 0)
@@ -131,7 +130,7 @@ def refine_center(
     if params.calibrate_depth:
         basis = np.eye(3)
     else:
-        basis = np.stack(_tangent_basis(normalize(c0)), axis=1)  # (3, 2)
+        basis = np.stack(tangent_basis(normalize(c0)), axis=1)  # (3, 2)
     n_c = basis.shape[1]
     fit_g = len(neighbours) > 0
     n_g = n_c + int(fit_k)  # γ's index

@@ -38,7 +38,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels
+from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels, tangent_basis
 
 FloatArray = NDArray[np.float64]
 
@@ -260,12 +260,6 @@ def _reflected(rays: FloatArray, center: FloatArray, radius: float
     return normalize(d), cos_v
 
 
-def _tangent_basis(v: FloatArray) -> tuple[FloatArray, FloatArray]:
-    a = np.array([1.0, 0.0, 0.0]) if abs(v[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = normalize(np.cross(v, a))
-    return e1, np.cross(v, e1)
-
-
 def floor_plane(centers: FloatArray, radius: float) -> tuple[FloatArray, float]:
     """The floor the spheres rest on, (n, d) with n·X = d: the plane of the centres (least
     squares) moved R along its normal away from the camera (at the origin); n points up
@@ -288,7 +282,7 @@ def shadow_outline(center: FloatArray, radius: float, light: FloatArray, n: Floa
     nl = float(n @ light)
     if nl < 0.1:
         return None
-    e1, e2 = _tangent_basis(light)
+    e1, e2 = tangent_basis(light)
     ang = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
     Q = center + radius * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
     t = (d - Q @ n) / nl
@@ -456,7 +450,7 @@ def fit_glossy_centres(
         ds = [_reflected(ray[None], C0[k], radius)[0][0] for jj, k, ray, _ in obs if jj == j]
         L0.append(normalize(np.mean(ds, axis=0)))
     L0 = np.array(L0)
-    bases = [_tangent_basis(v) for v in L0]
+    bases = [tangent_basis(v) for v in L0]
     h_j = np.array([pj[j] for j, _, _, _ in obs])
     h_k = np.array([k for _, k, _, _ in obs])
     h_ray = np.array([r for _, _, r, _ in obs])

@@ -40,8 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels
-from ffls.lights.bounce import _tangent_basis  # as ffls.lights.joint does
+from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels, tangent_basis
 
 FloatArray = NDArray[np.float64]
 
@@ -177,7 +176,7 @@ def fit_lobe(
     if not top > 0:
         return None
     L0 = normalize(np.asarray(start, dtype=np.float64))
-    e1, e2 = _tangent_basis(L0)
+    e1, e2 = tangent_basis(L0)
 
     def model(x: FloatArray) -> tuple[FloatArray, FloatArray]:
         L = normalize(L0 + x[0] * e1 + x[1] * e2)

@@ -40,8 +40,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import angle_between_deg, normalize
-from ffls.lights.bounce import BounceShapes, _tangent_basis
+from ffls.conventions import angle_between_deg, normalize, tangent_basis
+from ffls.lights.bounce import BounceShapes
 from ffls.lights.lsq import levenberg_marquardt
 from ffls.lights.params import LightsParams
 from ffls.lights.sphere_pixels import SpherePixels
@@ -227,7 +227,7 @@ def fit_joint(
     rows = np.arange(len(y))
     wts = pixels[0].weights
     d0 = normalize(d0)
-    e1, e2 = _tangent_basis(d0)
+    e1, e2 = tangent_basis(d0)
     use_a = params.ambient
     n_geo = 3 if fit_distance else 2
     held_w = 0.0 if fit_distance else float(held_inverse_distance)

@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.special import lpmv
 
-from ffls.conventions import normalize, stage_to_rti
+from ffls.conventions import normalize, stage_to_rti, tangent_basis
 
 DIRECTION_METHODS = ("voronoi", "linear", "idw", "rbf", "ptm", "hsh")
 IDW_NEIGHBOURS = 6
@@ -174,9 +174,7 @@ def disc_samples(direction: ArrayLike, radius_deg: float, count: int = 64,
     cos_t = 1.0 - (i / count) * (1.0 - np.cos(alpha))
     sin_t = np.sqrt(np.clip(1.0 - cos_t * cos_t, 0.0, None))
     phi = i * pi * (3.0 - sqrt(5.0))  # golden angle
-    helper = np.array([1.0, 0.0, 0.0]) if abs(axis[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = normalize(np.cross(axis, helper))
-    e2 = np.cross(axis, e1)
+    e1, e2 = tangent_basis(axis)
     dirs = (cos_t[:, None] * axis + sin_t[:, None] * (np.cos(phi)[:, None] * e1
                                                         + np.sin(phi)[:, None] * e2))
     return dirs, np.full(count, 2 * pi * (1.0 - np.cos(alpha)) / count)

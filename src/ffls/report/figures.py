@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.conventions import direction_to_disc, normalize
+from ffls.conventions import direction_to_disc, normalize, tangent_basis
 from ffls.display import display_scale, linear_to_srgb  # display_scale: the one exposure rule
 
 # --------------------------------------------------------------------------------------------
@@ -181,9 +181,7 @@ def cap_outline(center: ArrayLike, angle_deg: float, samples: int = 241) -> NDAr
     (samples, 2) float — (a, b) disc coordinates.
     """
     c = normalize(np.asarray(center, dtype=np.float64))
-    helper = np.array([1.0, 0.0, 0.0]) if abs(c[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = normalize(np.cross(c, helper))
-    e2 = np.cross(c, e1)
+    e1, e2 = tangent_basis(c)
     t = np.linspace(0, 2 * np.pi, samples)[:, None]
     a = np.radians(angle_deg)
     pts = np.cos(a) * c + np.sin(a) * (np.cos(t) * e1 + np.sin(t) * e2)
