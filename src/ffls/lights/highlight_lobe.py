@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels, tangent_basis
+from ffls.lights.footprint import box_footprint
 
 FloatArray = NDArray[np.float64]
 
@@ -72,15 +73,11 @@ class LobeFit:
     direction : (3,) unit — towards the (distant) light.
     normal : (3,) unit — the sphere's normal where it mirrors the camera towards `direction`.
     alpha : float — the fitted GGX roughness.
-    relative_rms : float — RMS residual over the window, as a fraction of its brightest pixel.
-    pixels : int — pixels fitted.
     """
 
     direction: FloatArray
     normal: FloatArray
     alpha: float
-    relative_rms: float
-    pixels: int
 
 
 def ggx_radiance(normals: NDArray, views: NDArray, light: NDArray, alpha: float) -> FloatArray:
@@ -157,13 +154,12 @@ def fit_lobe(
     rows, cols = rows.ravel(), cols.ravel()
     y = np.asarray(values, dtype=np.float64)[rows, cols]
     ok = np.isfinite(y) & ~np.asarray(saturated, dtype=bool)[rows, cols]
-    o = (np.arange(SUB_RAYS) + 0.5) / SUB_RAYS - 0.5
-    ox, oy = (g.ravel() for g in np.meshgrid(o, o))
-    uv = np.stack([cols[:, None] + (origin[1] + ox[None]), rows[:, None] + (origin[0] + oy[None])],
-                  axis=-1).reshape(-1, 2)
+    offsets = box_footprint(SUB_RAYS).offsets                     # (S, 2) du, dv
+    uv = np.stack([cols[:, None] + (origin[1] + offsets[None, :, 0]),
+                   rows[:, None] + (origin[0] + offsets[None, :, 1])], axis=-1).reshape(-1, 2)
     rays = pixels_to_rays(uv, K, distortion)
     t, hit = intersect_sphere(rays, center, radius)
-    S = SUB_RAYS * SUB_RAYS
+    S = len(offsets)
     ok &= hit.reshape(-1, S).all(axis=1)  # a pixel the outline cuts mixes what is behind
     if ok.sum() < MIN_PIXELS:
         return None
@@ -203,5 +199,4 @@ def fit_lobe(
                             distortion)[0]
     if np.hypot(uv_fit[0] - (c0 + origin[1]), uv_fit[1] - (r0 + origin[0])) > MAX_PEAK_OFFSET_PX:
         return None
-    rms = float(np.sqrt(2.0 * best.cost / len(y)))
-    return LobeFit(L, n, float(np.exp(best.x[2])), rms, int(len(y)))
+    return LobeFit(L, n, float(np.exp(best.x[2])))
