@@ -376,6 +376,16 @@ def test_lights_goes_on_past_bad_photos(bad_photo_run):
     assert len(lights["lights"]) == 24
     good = [e for e in lights["lights"] if e["image"] not in BAD_PHOTOS]
     assert sum(e["status"] == "ok" for e in good) >= 17  # the run went on
+    assert "photos lit: the" not in proc.stderr  # four of 24 rejected is no alarm
+
+
+def test_most_photos_rejected_is_one_warning_that_blames_the_spheres():
+    from ffls.cli.lights_cmd import few_lit_warning
+
+    assert few_lit_warning(12, 24, 4) is None and few_lit_warning(20, 24, 4) is None
+    text = few_lit_warning(1, 24, 4)
+    assert text is not None and "only 1 of 24" in text and "spheres.png" in text
+    assert "\n" not in text and few_lit_warning(0, 0, 0) is None
 
 
 @pytest.mark.slow

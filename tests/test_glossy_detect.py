@@ -7,12 +7,17 @@ import numpy as np
 import pytest
 
 from ffls.capture.manifest import load_capture
-from ffls.conventions import angle_between_deg, pixels_to_rays, rays_to_pixels
+from ffls.conventions import angle_between_deg, normalize, pixels_to_rays, rays_to_pixels
 from ffls.display import luminance
 from ffls.imaging.codec import read_exr
 from ffls.lights.driver import estimate_capture_lights
 from ffls.lights.glossy import glossy_pixels, highlight_candidates
-from ffls.lights.glossy_detect import refine_glossy_centres
+from ffls.lights.glossy_detect import (
+    choose_by_reflection,
+    refine_glossy_centres,
+    reflected_at_peaks,
+)
+from ffls.lights.silhouette import outline_circle
 from sphere_scene import Scene, spread_lights, write_capture
 
 # Four black glossy spheres (albedo 3 %, a sharp Phong lobe) on a grey floor: dark discs whose
@@ -111,3 +116,87 @@ def test_glossy_spheres_found_without_hints_give_the_light_within_half_a_degree(
     errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
             for e, t in zip(data.entries, truth["lights"], strict=True)]
     assert max(errs) < 0.5
+
+
+def _mirror_pixels(centers: np.ndarray, radius: float, K: np.ndarray, light: np.ndarray
+                   ) -> np.ndarray:
+    """(K, 2) where each sphere mirrors the distant light `light` (camera frame) to the camera:
+    the normal halves the view and the light (fixed point, exact to 1e-12)."""
+    out = []
+    for c in centers:
+        n = normalize(light - normalize(c))
+        for _ in range(50):
+            n = normalize(light - normalize(c + radius * n))
+        out.append(rays_to_pixels((c + radius * n)[None], K)[0])
+    return np.array(out)
+
+
+def test_a_chrome_spheres_inner_ring_loses_to_its_outline_by_the_reflections():
+    # Two spheres' best-scored circles are "rings" (0.7 of the outline, a quarter of it
+    # higher in the image: what a chrome sphere mirroring the dark room shows), which hold
+    # most of the highlights.  Their reflections disagree with the other spheres'; the
+    # outlines' agree, and they are chosen, whatever order the alternatives come in.
+    rng = np.random.default_rng(3)
+    lights = [directional_camera(rng) for _ in range(20)]
+    centers = SCENE.centers_camera
+    peaks = [_mirror_pixels(centers, SCENE.radius, SCENE.K, L) for L in lights]
+    outlines = [outline_circle(c, SCENE.radius, SCENE.K) for c in centers]
+    rings = [(u, v - 0.25 * r, 0.7 * r) for u, v, r in outlines]
+    held_by_ring = np.mean([np.hypot(p[0, 0] - rings[0][0], p[0, 1] - rings[0][1])
+                            < 0.95 * rings[0][2] for p in peaks])
+    assert held_by_ring > 0.6  # the ring alone would be taken for the sphere
+    groups = [[rings[0], outlines[0]], [outlines[1], rings[1]], [rings[2], outlines[2]],
+              [outlines[3]]]
+    picks = choose_by_reflection(groups, peaks, SCENE.radius, SCENE.K)
+    assert picks == [1, 0, 1, 0]
+    # At the true outline every sphere gives the light to a small fraction of a degree (the
+    # rough eq. (1) centre of the circle), on the ring tens of degrees off.
+    d_out = reflected_at_peaks(outlines[0], peaks, SCENE.radius, SCENE.K)
+    d_ring = reflected_at_peaks(rings[0], peaks, SCENE.radius, SCENE.K)
+    held = np.isfinite(d_ring[:, 0])
+    err_out = [angle_between_deg(d, L) for d, L in zip(d_out, lights, strict=True)]
+    err_ring = [angle_between_deg(d, L) for d, L, h in zip(d_ring, lights, held, strict=True)
+                if h]
+    assert max(err_out) < 0.5 and np.median(err_ring) > 5.0
+    # Two spheres that disagree do not say which is wrong: nothing is changed.
+    assert choose_by_reflection(groups[:2], peaks, SCENE.radius, SCENE.K) == [0, 0]
+
+
+def directional_camera(rng: np.random.Generator) -> np.ndarray:
+    """A distant light above the stage (up to 60° from its zenith), camera frame."""
+    stage = SCENE.stage
+    theta, phi = np.radians(rng.uniform(5.0, 60.0)), rng.uniform(0.0, 2.0 * np.pi)
+    d = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    return normalize(stage.directions_to_camera(d[None])[0])
+
+
+def test_shiny_parts_of_the_object_are_told_from_the_glossy_spheres(tmp_path):
+    # Two shiny balls of the object, as glossy as the spheres: one of 0.6 R on the floor
+    # between two spheres (eq. (1) with R puts it 18 R off the plane; started on the plane
+    # instead, its disc is 13 px where a sphere would be 22 px), one of radius R on a post
+    # 2 R above the table, in the middle.  The raised one pulls the first joint fit of the
+    # centres: a real sphere ended 2.0 R off the plane with it, and was dropped, when every
+    # candidate off the plane was dropped at once.  Dropped one at a time, the farthest first,
+    # and fitted again, the four spheres stay and both balls are rejected with their reasons.
+    r = SCENE.radius
+    scene = Scene(width=320, height=240, f=1000.0, albedo=0.03, floor_albedo=0.3,
+                  specular=0.5, shininess=400.0, glossy=(0, 1, 2, 3, 4, 5),
+                  occluders=[((0.085, 0.0, -0.4 * r), 0.6 * r, 0.03),
+                             ((0.0, 0.0, 2.0 * r), r, 0.03)])
+    truth = write_capture(tmp_path, scene, spread_lights(8, seed=1, theta_max=60.0), ss=3)
+    text = (tmp_path / "ffls.toml").read_text()
+    (tmp_path / "ffls.toml").write_text(text.replace("[spheres]\n", '[spheres]\nkind = "glossy"\n'))
+    data = estimate_capture_lights(load_capture(tmp_path), jobs=1, use_cache=False)
+    assert len(data.spheres) == 4
+    for s in data.spheres:
+        assert np.min(np.linalg.norm(scene.centers_camera - np.asarray(s.center), axis=1)) < 1e-3
+    rejected = [c for c in data.extra["candidates"] if c["reason"]]
+    balls = [rays_to_pixels(scene.stage.points_to_camera(np.array([c]))[0][None], scene.K)[0]
+             for c, _, _ in scene.occluders]
+    for uv, why in zip(balls, ("size", "plane"), strict=True):
+        near = [c for c in rejected if np.hypot(c["circle_px"][0] - uv[0],
+                                                c["circle_px"][1] - uv[1]) < 3.0]
+        assert len(near) == 1 and near[0]["evidence"] == why, (uv, rejected)
+    errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
+            for e, t in zip(data.entries, truth["lights"], strict=True) if e.ok]
+    assert len(errs) == 8 and max(errs) < 0.5

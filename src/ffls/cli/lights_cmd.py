@@ -169,4 +169,21 @@ def run(args: argparse.Namespace) -> int:
         common.say(args, f"  rejected {e.image}: {e.reason}")
     if len(rejected) > 10:
         common.say(args, f"  … and {len(rejected) - 10} more (see {out.name})")
+    warning = few_lit_warning(ok, len(data.entries), len(spheres.spheres))
+    if warning:
+        common.warn(args, warning)
     return 0
+
+
+def few_lit_warning(lit: int, photos: int, spheres: int) -> str | None:
+    """A warning when most photos were rejected, else None.
+
+    Photos rejected one by one are normal (a light behind the object, a blurred frame);
+    most of a capture rejected says the spheres are wrong, not the photos: on a glossy capture
+    whose spheres were found at their reflections' rings, 23 of 24 photos were rejected and the
+    one kept was 8° off.  Each rejection's reason alone does not say so."""
+    if photos == 0 or 2 * lit >= photos:
+        return None
+    return (f"only {lit} of {photos} photos lit: the {spheres} sphere(s) found are likely wrong "
+            "(look at spheres.png; [spheres] circles hints in ffls.toml fix them), and the "
+            "lights of the photos kept are not to be trusted")

@@ -60,6 +60,7 @@ from ffls.lights.evidence import (  # noqa: F401
     plane_screen,
     screen_spheres,
     sphere_chroma,
+    worst_off_plane,
 )
 from ffls.lights.percentile import (  # noqa: F401
     TopK,
@@ -68,6 +69,7 @@ from ffls.lights.percentile import (  # noqa: F401
 )
 from ffls.lights.spheres import (
     SPHERES_VERSION,
+    Sphere,
     SpheresResult,
     fit_sphere,
     plane_defined,
@@ -277,13 +279,18 @@ def detect_glossy_spheres(
 ):
     """Find glossy spheres without hints and fit their centres (`ffls.lights.glossy_detect`).
 
-    Candidates by their highlights and outline (`glossy_candidates`); each fitted by eq. (1)
-    on `log_max_image` (`ffls.lights.spheres.fit_sphere`); with `coplanar`, a candidate whose
-    centre is off the plane of the others' is not a sphere
-    (`ffls.lights.evidence.coplanar_evidence`, as for matte spheres).  The silhouette's residual
-    is no evidence here (a glossy outline is ragged where it reflects what is behind it).  The
-    kept centres are then refined from the highlights and the shadows
-    (`refine_glossy_centres`).
+    Candidates by their highlights and outline, one circle a sphere chosen by the agreement
+    of their reflections (`glossy_candidates`, `choose_by_reflection`); each fitted by eq. (1)
+    on `log_max_image` (`ffls.lights.spheres.fit_sphere`).  With `coplanar`, a candidate whose
+    centre is far off the plane of the others' is not a sphere
+    (`ffls.lights.evidence.coplanar_evidence`, as for matte spheres), but eq. (1)'s glossy
+    depths are a loose measure: one it puts off the plane is started on it instead and judged
+    with the rest on the refined centres (`_start_on_plane`).  The silhouette's residual is no
+    evidence here (a glossy outline is ragged where it reflects what is behind it).  The kept
+    centres are then refined from the highlights and the shadows (`refine_glossy_centres`);
+    on them a candidate whose disc is not the size of a sphere of radius R there, then the one
+    farthest off the plane (`worst_off_plane`), is dropped and the rest refined again, until
+    none is.
 
     Parameters
     ----------
@@ -308,11 +315,10 @@ def detect_glossy_spheres(
         refine_glossy_centres,
     )
     from ffls.lights.silhouette import outline_circle
-    from ffls.lights.spheres import Sphere
 
     K = np.asarray(K, dtype=np.float64)
     dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
-    found, logmax, peaks = glossy_candidates(stack)
+    found, logmax, peaks = glossy_candidates(stack, radius=radius, K=K, distortion=dist)
     if not any(r is None for _, _, r in found):
         raise CaptureError("no glossy spheres found in the photos (no disc holds one highlight "
                            "per photo; give [spheres] circles hints in ffls.toml)")
@@ -333,6 +339,7 @@ def detect_glossy_spheres(
     def plane_test(fitted: list[dict], edge_error_px: float, what: str) -> list[dict]:
         return plane_screen(fitted, radius, stage_up, edge_error_px, what)
 
+    every = fitted
     if coplanar and fitted:
         # Eq. (1)'s glossy depths are centimetres off: a loose test first (a shiny part of the
         # object is metres off), the strict one on the refined centres below.
@@ -340,8 +347,14 @@ def detect_glossy_spheres(
     if not fitted:
         raise CaptureError("no glossy sphere's silhouette could be fitted")
     _depth_from_plane(fitted)
+    # Off the plane by eq. (1) alone: judged after the fit (started on the plane of the others,
+    # which it does not move).
+    on_trial = _start_on_plane([r for r in every if r["reason"] is not None], fitted) \
+        if coplanar else []
+    fitted = [r for r in every if r["reason"] is None]
     silhouettes = {id(r): r["sphere_fit"] for r in fitted}
-    for attempt in range(2):
+    judged = False  # whether the refined centres' size and plane tests ran
+    while True:
         start = np.array([silhouettes[id(r)].center for r in fitted])
         refined, info = refine_glossy_centres(stack, start, radius, K, dist)
         for r, c in zip(fitted, refined, strict=True):
@@ -351,13 +364,13 @@ def detect_glossy_spheres(
                                      old.edge_points)
             r["center_camera"] = [float(v) for v in c]
             r["glossy_refinement"] = jsonable(info)
-        if attempt or not coplanar or "refused" in info or len(fitted) < 4:
+        if not coplanar or "refused" in info or len(fitted) < 4:
             break
-        # The refined centres are millimetres right: the matte spheres' strict plane test, and
-        # the size a sphere of radius R has there against the disc the candidate was found
-        # at.  A shiny part of the object pulled into the floor's plane by the fit is the
-        # wrong size there.  A candidate either drops had pulled the floor; the rest are
-        # fitted again without it.
+        # The refined centres are millimetres right: the size a sphere of radius R has there
+        # against the disc the candidate was found at (a shiny part of the object pulled into
+        # the floor's plane by the fit is the wrong size there), then the matte spheres'
+        # strict plane test.  A candidate either drops had pulled the others: they are fitted
+        # again without it, and tested again.
         for r in fitted:
             seen = float(r["circle_px"][2])
             there = float(r["sphere_fit"].circle_px[2])
@@ -366,13 +379,59 @@ def detect_glossy_spheres(
                                f"{radius:g} where the highlights and shadows put it "
                                f"({there:.1f} px): a shiny part of another size")
         kept = [r for r in fitted if r["reason"] is None]
-        if len(kept) >= 4:
-            kept = plane_test(kept, EDGE_ERROR_PX, "fitted to the highlights and shadows")
-        if len(kept) == len(fitted) or len(kept) < 3:
+        if len(kept) == len(fitted):
+            judged = True
+            if worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
+                               "fitted to the highlights and shadows") is None:
+                break
+            kept = [r for r in kept if r["reason"] is None]
+        if len(kept) < 3:
             break
         fitted = kept
+    for r in on_trial:
+        if not judged and r["reason"] is None:
+            # No refined evidence cleared it: eq. (1)'s verdict stands, and its centre.
+            r["reason"] = r.pop("plane_reason")
+            r["sphere_fit"] = r.pop("eq1_fit")
+            r["center_camera"] = [float(v) for v in r["sphere_fit"].center]
+            r.pop("glossy_refinement", None)
+        r.pop("plane_reason", None)
+        r.pop("eq1_fit", None)
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _start_on_plane(off: list[dict], on: list[dict]) -> list[dict]:
+    """Glossy candidates the loose plane test put off the plane of `on`, started on it instead
+    (along their line of sight, `_depth_from_plane`) to be judged on the refined centres.
+
+    Why: a glossy outline's eq. (1) radius can be 3 px off (a chrome sphere's lower rim
+    against its own contact shadow: 27.7 px for 24.9), 16 cm of depth, 2.1 R off the plane;
+    the refined centres' size test (`GLOSSY_SIZE_SHARE`: its disc against the size a sphere of
+    radius R has where the highlights and shadows put it) and strict plane test tell a sphere
+    from a shiny part of another size or height, which eq. (1)'s depth does not.  Needs three
+    centres on the plane; each started one keeps its verdict in ``"plane_reason"`` and its
+    eq. (1) fit in ``"eq1_fit"`` (both restored when no refined test runs), and its record's
+    ``"reason"`` is cleared.  Returns the started ones."""
+    good = [r["sphere_fit"].center for r in on]
+    if len(good) < 3 or not plane_defined(good) or not off:
+        return []
+    P = np.array(good)
+    m = P.mean(axis=0)
+    n = np.linalg.svd(P - m)[2][2]
+    started = []
+    for r in off:
+        if "sphere_fit" not in r or not r["reason"] or "off the plane" not in r["reason"]:
+            continue
+        sight = normalize(np.asarray(r["sphere_fit"].center, dtype=np.float64))
+        if abs(float(sight @ n)) < 0.05:
+            continue  # the plane seen edge-on fixes no depth
+        old = r["sphere_fit"]
+        r["sphere_fit"] = Sphere(sight * float(n @ m) / float(sight @ n), old.radius,
+                                 old.circle_px, old.edge_residual_px, old.edge_points)
+        r["plane_reason"], r["reason"], r["eq1_fit"] = r["reason"], None, old
+        started.append(r)
+    return started
 
 
 def _depth_from_plane(fitted: list[dict]) -> None:

@@ -130,11 +130,34 @@ def plane_screen(fitted: list[dict], radius: float, stage_up, edge_error_px: flo
         if np.isfinite(dd):
             r["plane_distance_radii"] = float(dd)
         if not ok:
-            r["reason"] = (f"its centre ({what}) is {dd:.1f} radii off the plane of the other "
-                           "spheres' centres (a round part of another size or height; "
-                           "[spheres] coplanar = false if the spheres stand at different "
-                           "heights)")
+            r["reason"] = _off_plane(what, dd)
     return [r for r in fitted if r["reason"] is None]
+
+
+def worst_off_plane(fitted: list[dict], radius: float, stage_up, edge_error_px: float,
+                    what: str) -> dict | None:
+    """`plane_screen` that rejects only the candidate farthest off the plane (None when all
+    are on it): when the centres were fitted together, one far off pulls the others' (a
+    shiny part of the object 2.9 R above the table took a sphere 2.0 R off with it); fitted
+    again without it, they come back."""
+    on, dplane = coplanar_evidence(
+        [r["sphere_fit"].center for r in fitted], radius,
+        [r["circle_px"][2] for r in fitted], [r["score"] for r in fitted], stage_up,
+        edge_error_px)
+    for r, dd in zip(fitted, dplane, strict=True):
+        if np.isfinite(dd):
+            r["plane_distance_radii"] = float(dd)
+    if on.all():
+        return None
+    worst = int(np.argmax(np.where(on, -np.inf, np.nan_to_num(dplane, nan=0.0))))
+    fitted[worst]["reason"] = _off_plane(what, float(dplane[worst]))
+    return fitted[worst]
+
+
+def _off_plane(what: str, distance_radii: float) -> str:
+    return (f"its centre ({what}) is {distance_radii:.1f} radii off the plane of the other "
+            "spheres' centres (a round part of another size or height; [spheres] coplanar = "
+            "false if the spheres stand at different heights)")
 
 
 def candidate_record(circle: Sequence[float], score: float, reason: str | None) -> dict:

@@ -13,8 +13,11 @@ highlight's angle from the view).  So here:
    very bright peak (`highlight_peaks`); Hough circles of the log-compressed maximum image
    (where a black sphere is a dark disc and a chrome one a mirrored one) are candidates, and a
    candidate is a glossy sphere when it holds exactly one peak in most photos
-   (`glossy_candidates`).  Size, eq. (1) and the plane of the centres then judge them as they
-   judge matte ones (`ffls.lights.detect.detect_spheres`).
+   (`glossy_candidates`).  Of the circles found about one sphere (a chrome sphere's outline
+   and the inner ring where it mirrors the dark room), the one kept is chosen with the other
+   spheres' by their reflections, which with distant lights agree on one direction a photo
+   (`choose_by_reflection`).  Size, eq. (1) and the plane of the centres then judge them as
+   they judge matte ones (`ffls.lights.detect.detect_spheres`).
 2. **Centres from the highlights and the shadows** (`refine_glossy_centres`).  With the lights
    distant, every sphere of one photo must reflect the *same* light: the highlights pin the
    spheres' positions relative to one another, but not a shift common to all (a translation δ
@@ -59,6 +62,16 @@ GROW_START = 1.3
 # candidate's is; a step of this many natural-log units across it counts as seen (×1.35).
 EDGE_SHARE = 0.5
 EDGE_STEP = 0.3
+# Overlapping circles are alternatives for one sphere (`choose_by_reflection`): at most this
+# many a sphere; two spheres' reflections that disagree by more than this (degrees) count
+# as this (they only say the two disagree).
+MAX_ALTERNATIVES = 6
+REFLECTION_CAP_DEG = 30.0
+# A group leaves its best-scored circle only for one whose reflections agree with the other
+# groups' better by this much (degrees, in the mean over them): circles near one outline
+# differ by up to 3.4° (integer peak pixels, the rough centre of `reflected_at_peaks`), and
+# the nearest-agreeing of them was no nearer the outline; a ring is 20° worse than its outline.
+SWITCH_COST_DEG = 5.0
 # Standard errors of the refinement's observations (pixels): a highlight's sub-pixel centre, a
 # shadow's edge point.
 HIGHLIGHT_SIGMA_PX = 0.15
@@ -154,6 +167,8 @@ def _hough(image: NDArray, min_radius: float, max_radius: float
 
 def glossy_candidates(
     stack: NDArray, min_radius: float = 4.0, max_radius: float | None = None,
+    radius: float | None = None, K: ArrayLike | None = None,
+    distortion: ArrayLike | None = None,
 ) -> tuple[list[tuple[tuple[float, float, float], float, str | None]], FloatArray, FloatArray]:
     """Candidate glossy spheres of a capture, best first, each with the reason it is not one.
 
@@ -163,11 +178,15 @@ def glossy_candidates(
     candidates) in which it holds exactly one `highlight_peaks` peak inside 0.95 of its radius.
     A glossy sphere holds one in nearly every photo; the floor holds none; a circle around two
     spheres, or a sphere and a shiny part of the object, holds two.  Overlapping candidates
-    keep the best share (then the smaller circle).
+    keep the best-scored; with the sphere's `radius` and the camera `K` given, the circle that
+    stands for each group of overlapping ones is then the one whose reflections agree best
+    with the other groups' (`choose_by_reflection`).
 
     Parameters
     ----------
     stack : (N, H, W) float — the photos' linear luminance.
+    radius : the spheres' radius (capture units); K (3, 3), distortion : the camera.  Both or
+        neither.
 
     Returns
     -------
@@ -221,15 +240,38 @@ def glossy_candidates(
     score = share * support
     order = sorted(range(len(circles)), key=lambda i: (-score[i], circles[i][2]))
     kept: list[int] = []
-    out: list[tuple[tuple[float, float, float], float, str | None]] = []
-    best = float(share[order[0]])
-    best_support = float(support[order[0]])
+    groups: list[list[int]] = []  # per kept circle, the circles nested in it (itself first)
     for i in order:
         c = circles[i]
-        if any(np.hypot(c[0] - circles[k][0], c[1] - circles[k][1]) < circles[k][2] + c[2]
-               for k in kept):
-            continue  # the same sphere (or overlapping it): the best-scored one stands
-        kept.append(i)
+        over = [g for g, k in enumerate(kept)
+                if np.hypot(c[0] - circles[k][0], c[1] - circles[k][1]) < circles[k][2] + c[2]]
+        if not over:
+            kept.append(i)
+            groups.append([i])
+            continue
+        # The same sphere (or overlapping it): the best-scored one stands, the ones whose
+        # centre lies on its disc and that hold its highlights are its alternatives.
+        k = kept[over[0]]
+        if np.hypot(c[0] - circles[k][0], c[1] - circles[k][1]) < min(c[2], circles[k][2]):
+            groups[over[0]].append(i)
+    best = float(share[order[0]])
+    best_support = float(support[order[0]])
+    # An alternative must pass the tests below as its group's best-scored circle does.
+    groups = [[i for i in g if i == g[0] or (share[i] >= max(HIGHLIGHT_SHARE * best,
+                                                             HIGHLIGHT_SHARE * share[g[0]])
+                                              and support[i] >= EDGE_SHARE * best_support)]
+              for g in groups]
+    if radius is not None and K is not None:
+        passing = [g for g, k in enumerate(kept)
+                   if share[k] >= HIGHLIGHT_SHARE * best and share[k] > 0
+                   and support[k] >= EDGE_SHARE * best_support]
+        picks = choose_by_reflection([[circles[i] for i in groups[g]] for g in passing], peaks,
+                                     radius, K, distortion)
+        for g, m in zip(passing, picks, strict=True):
+            kept[g] = groups[g][m]
+    out: list[tuple[tuple[float, float, float], float, str | None]] = []
+    for i in kept:
+        c = circles[i]
         reason = None
         if share[i] < HIGHLIGHT_SHARE * best or share[i] <= 0:
             reason = (f"no glossy sphere's highlights (one highlight in {share[i]:.0%} of the "
@@ -239,6 +281,110 @@ def glossy_candidates(
                       f"its directions, the best candidate {best_support:.0%})")
         out.append((tuple(float(x) for x in c), float(score[i]), reason))
     return out, logmax, pooled
+
+
+def reflected_at_peaks(circle: Sequence[float], peaks: Sequence[NDArray], radius: float,
+                       K: ArrayLike, distortion: ArrayLike | None = None) -> FloatArray:
+    """(N, 3) the light direction each photo's highlight gives on the sphere a circle stands
+    for (camera frame; NaN where the circle does not hold exactly one peak).
+
+    The sphere is eq. (1)'s rough one for the circle (`ffls.lights.spheres.center_from_circle`:
+    its centre on the ray through the circle's, at R / sin α); the direction is the camera ray
+    through the peak pixel reflected there (`_reflected`)."""
+    from ffls.lights.spheres import center_from_circle
+
+    c = np.asarray(circle, dtype=np.float64)
+    center = center_from_circle(c, radius, K, distortion)
+    out = np.full((len(peaks), 3), np.nan)
+    for j, p in enumerate(peaks):
+        p = np.asarray(p, dtype=np.float64).reshape(-1, 2)
+        hit = np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) < 0.95 * c[2]
+        if hit.sum() == 1:
+            ray = pixels_to_rays(p[hit], K, distortion)
+            out[j] = _reflected(ray, center, radius)[0][0]
+    return out
+
+
+def median_angle_deg(a: FloatArray, b: FloatArray) -> float:
+    """Median angle (degrees) between two spheres' reflections, (N, 3) each, over the photos
+    where both are finite; NaN with fewer than three."""
+    both = np.isfinite(a[:, 0]) & np.isfinite(b[:, 0])
+    if both.sum() < 3:
+        return float("nan")
+    cos = np.clip(np.einsum("ij,ij->i", a[both], b[both]), -1.0, 1.0)
+    return float(np.degrees(np.median(np.arccos(cos))))
+
+
+def choose_by_reflection(groups: Sequence[Sequence[Sequence[float]]], peaks: Sequence[NDArray],
+                         radius: float, K: ArrayLike, distortion: ArrayLike | None = None
+                         ) -> list[int]:
+    """Which circle of each group stands for its sphere: the set of circles, one a group,
+    whose highlights reflect one light in each photo.
+
+    A chrome sphere seen from above mirrors the lit floor in its upper part and the dark room
+    in its lower: its log-maximum image shows an inner ring (17 px on a 25 px sphere) cleaner
+    than its outline, and holding all but its rim highlights.  On the ring the rough sphere is
+    47 % too far and the highlights' normals are wrong: in the generalisation grid's glossy
+    stage (24 photos, seed 4) its reflections were 33–50° off the other spheres', the
+    outline's 12–18°, the true circle's 2.5° (integer peak pixels).  With distant lights every
+    sphere of a photo reflects one direction, so the circles chosen are those that minimise
+    the mean over pairs of groups of the median angle between their reflections (over the
+    photos both hold one peak), each pair's angle capped at `REFLECTION_CAP_DEG` so that a
+    group that agrees with nothing (a shiny part of the object) pulls no other, plus
+    `SWITCH_COST_DEG` for each group whose best-scored circle is left (agreement tells a
+    ring from an outline, not the better of two circles near one outline).  Taken
+    jointly, not group by group: two chrome rings agree with each other (11° there) better
+    than either agrees with the right circles, and one group at a time can settle on them.
+    Only circles holding a peak in at least half as many photos as their group's most take
+    part; at most `MAX_ALTERNATIVES` a group, fewer when the combinations exceed 10⁶.
+
+    Parameters
+    ----------
+    groups : per sphere, its candidate circles (u, v, r) pixels, best-scored first (kept on
+        ties).
+    peaks : per photo, (P, 2) its highlight peaks (u, v).
+    radius : the spheres' radius (capture units); K, distortion : the camera.
+
+    Returns
+    -------
+    list of int — per group, the index of its chosen circle (all 0 with fewer than three
+    groups: two spheres that disagree do not say which one is wrong).
+    """
+    if len(groups) < 3:
+        return [0] * len(groups)
+    dirs, index = [], []
+    for g in groups:
+        d = [reflected_at_peaks(c, peaks, radius, K, distortion) for c in g]
+        held = np.array([np.isfinite(x[:, 0]).sum() for x in d])
+        keep = [m for m in range(len(g)) if m == 0 or held[m] >= 0.5 * held.max()]
+        index.append(keep)
+        dirs.append([d[m] for m in keep])
+    width = MAX_ALTERNATIVES
+    while width > 1 and np.prod([min(len(d), width) for d in dirs], dtype=float) > 1e6:
+        width -= 1
+    dirs = [d[:width] for d in dirs]
+    index = [ix[:width] for ix in index]
+
+    def median_angle(a: FloatArray, b: FloatArray) -> float:
+        got = median_angle_deg(a, b)  # NaN: no evidence of agreement
+        return REFLECTION_CAP_DEG if not np.isfinite(got) else min(got, REFLECTION_CAP_DEG)
+
+    shape = tuple(len(d) for d in dirs)
+    total = np.zeros(shape)
+    for a in range(len(dirs)):
+        for b in range(a + 1, len(dirs)):
+            pair = np.array([[median_angle(x, y) for y in dirs[b]] for x in dirs[a]])
+            view = [1] * len(dirs)
+            view[a], view[b] = shape[a], shape[b]
+            total = total + pair.reshape(view)
+    for a in range(len(dirs)):  # leaving a group's best-scored circle costs SWITCH_COST_DEG
+        cost = np.full(shape[a], SWITCH_COST_DEG * (len(dirs) - 1))
+        cost[0] = 0.0
+        view = [1] * len(dirs)
+        view[a] = shape[a]
+        total = total + cost.reshape(view)
+    best = np.unravel_index(int(np.argmin(total)), shape)  # first minimum: the best-scored
+    return [index[g][int(m)] for g, m in enumerate(best)]
 
 
 # --------------------------------------------------------------------------------------------
