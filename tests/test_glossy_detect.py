@@ -170,6 +170,25 @@ def directional_camera(rng: np.random.Generator) -> np.ndarray:
     return normalize(stage.directions_to_camera(d[None])[0])
 
 
+def _with_shiny_balls(folder, balls: list) -> tuple[Scene, list, list]:
+    """The module's glossy stage with shiny balls of the object (stage centre, radius) as
+    glossy as the spheres, lit by the module's eight lights; found without hints.  Returns
+    the scene, the errors of the accepted photos' lights (degrees) and the candidates."""
+    scene = Scene(width=320, height=240, f=1000.0, albedo=0.03, floor_albedo=0.3,
+                  specular=0.5, shininess=400.0, glossy=tuple(range(4 + len(balls))),
+                  occluders=[(c, rb, 0.03) for c, rb in balls])
+    truth = write_capture(folder, scene, spread_lights(8, seed=1, theta_max=60.0), ss=3)
+    text = (folder / "ffls.toml").read_text()
+    (folder / "ffls.toml").write_text(text.replace("[spheres]\n", '[spheres]\nkind = "glossy"\n'))
+    data = estimate_capture_lights(load_capture(folder), jobs=1, use_cache=False)
+    assert len(data.spheres) == 4  # no sphere missed, no ball kept
+    for s in data.spheres:
+        assert np.min(np.linalg.norm(scene.centers_camera - np.asarray(s.center), axis=1)) < 1e-3
+    errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
+            for e, t in zip(data.entries, truth["lights"], strict=True) if e.ok]
+    return scene, errs, data.extra["candidates"]
+
+
 def test_shiny_parts_of_the_object_are_told_from_the_glossy_spheres(tmp_path):
     # Two shiny balls of the object, as glossy as the spheres: one of 0.6 R on the floor
     # between two spheres (eq. (1) with R puts it 18 R off the plane; started on the plane
@@ -179,24 +198,26 @@ def test_shiny_parts_of_the_object_are_told_from_the_glossy_spheres(tmp_path):
     # candidate off the plane was dropped at once.  Dropped one at a time, the farthest first,
     # and fitted again, the four spheres stay and both balls are rejected with their reasons.
     r = SCENE.radius
-    scene = Scene(width=320, height=240, f=1000.0, albedo=0.03, floor_albedo=0.3,
-                  specular=0.5, shininess=400.0, glossy=(0, 1, 2, 3, 4, 5),
-                  occluders=[((0.085, 0.0, -0.4 * r), 0.6 * r, 0.03),
-                             ((0.0, 0.0, 2.0 * r), r, 0.03)])
-    truth = write_capture(tmp_path, scene, spread_lights(8, seed=1, theta_max=60.0), ss=3)
-    text = (tmp_path / "ffls.toml").read_text()
-    (tmp_path / "ffls.toml").write_text(text.replace("[spheres]\n", '[spheres]\nkind = "glossy"\n'))
-    data = estimate_capture_lights(load_capture(tmp_path), jobs=1, use_cache=False)
-    assert len(data.spheres) == 4
-    for s in data.spheres:
-        assert np.min(np.linalg.norm(scene.centers_camera - np.asarray(s.center), axis=1)) < 1e-3
-    rejected = [c for c in data.extra["candidates"] if c["reason"]]
+    scene, errs, candidates = _with_shiny_balls(
+        tmp_path, [((0.085, 0.0, -0.4 * r), 0.6 * r), ((0.0, 0.0, 2.0 * r), r)])
+    rejected = [c for c in candidates if c["reason"]]
     balls = [rays_to_pixels(scene.stage.points_to_camera(np.array([c]))[0][None], scene.K)[0]
              for c, _, _ in scene.occluders]
     for uv, why in zip(balls, ("size", "plane"), strict=True):
         near = [c for c in rejected if np.hypot(c["circle_px"][0] - uv[0],
                                                 c["circle_px"][1] - uv[1]) < 3.0]
         assert len(near) == 1 and near[0]["evidence"] == why, (uv, rejected)
-    errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
-            for e, t in zip(data.entries, truth["lights"], strict=True) if e.ok]
+    assert len(errs) == 8 and max(errs) < 0.5
+
+
+def test_a_shiny_ball_the_frame_cuts_is_not_taken_for_a_glossy_sphere(tmp_path):
+    # A ball of the spheres' size and finish on a post 2 R above the table, at the frame's
+    # edge: its disc is cut, eq. (1) put it 12 cm off, the joint fit of the centres refused,
+    # and it stayed as a fifth sphere (lights up to 1.19° off).  Its outline and shadow cannot
+    # be measured: it is rejected as such, and the four spheres give the lights.
+    _, errs, candidates = _with_shiny_balls(tmp_path, [((0.0, -0.17, 2.0 * SCENE.radius),
+                                                        SCENE.radius)])
+    cut = [c for c in candidates if c["evidence"] == "frame"]
+    u, _, rr = cut[0]["circle_px"] if len(cut) == 1 else (np.nan,) * 3
+    assert len(cut) == 1 and u - rr < 0  # the ball, reaching past the left edge
     assert len(errs) == 8 and max(errs) < 0.5

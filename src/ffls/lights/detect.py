@@ -328,6 +328,14 @@ def detect_glossy_spheres(
         cands.append(rec)
         if reason is not None:
             continue
+        if _cut_by_frame(c, logmax.shape):
+            # Its outline and its shadow are partly out of view: eq. (1) and the fit of the
+            # centres judge it blind (a shiny ball of the object so cut, 2 R above the table,
+            # was 12 cm off by eq. (1), made the joint fit refuse, and stayed a fifth sphere).
+            rec["reason"] = ("its disc is cut by the frame's edge, so its outline and shadow "
+                             "cannot be measured (frame the spheres whole, or give "
+                             "[spheres] circles hints)")
+            continue
         sph = glossy_silhouette(logmax, c, radius, K, dist, peaks)
         if not np.all(np.isfinite(sph.center)):
             rec["reason"] = "the silhouette fit diverged (non-finite centre)"
@@ -399,6 +407,14 @@ def detect_glossy_spheres(
         r.pop("eq1_fit", None)
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _cut_by_frame(circle: Sequence[float], shape: tuple[int, int]) -> bool:
+    """Whether the circle (u, v, r) pixels reaches past the image's edge (half a pixel
+    allowed: the outermost pixels' centres are the image's bounds)."""
+    u, v, r = (float(x) for x in circle)
+    h, w = shape
+    return u - r < -0.5 or v - r < -0.5 or u + r > w - 0.5 or v + r > h - 0.5
 
 
 def _start_on_plane(off: list[dict], on: list[dict]) -> list[dict]:

@@ -173,15 +173,16 @@ def candidate_record(circle: Sequence[float], score: float, reason: str | None) 
 
 # The piece of evidence a rejected candidate lacks (``"evidence"`` in its record), by its reason.
 EVIDENCE = (("less clean disc", "disc"), ("image radius", "size"), ("not the size", "size"),
-            ("glossy sphere's highlights", "highlights"), ("silhouette", "silhouette"),
+            ("glossy sphere's highlights", "highlights"), ("cut by the frame", "frame"),
+            ("silhouette", "silhouette"),
             ("off the plane", "plane"), ("shading does not follow", "shading"),
             ("colour", "colour"), ("best-scored", "count"), ("calibration", "calibration"))
 
 
 def evidence_of(reason: str | None) -> str | None:
-    """``"disc"``, ``"size"``, ``"highlights"`` (glossy), ``"silhouette"``, ``"plane"``,
-    ``"shading"``, ``"colour"``, ``"count"`` or ``"calibration"``: what a candidate rejected for
-    `reason` lacks."""
+    """``"disc"``, ``"size"``, ``"highlights"`` and ``"frame"`` (glossy), ``"silhouette"``,
+    ``"plane"``, ``"shading"``, ``"colour"``, ``"count"`` or ``"calibration"``: what a
+    candidate rejected for `reason` lacks."""
     if reason is None:
         return None
     return next((tag for key, tag in EVIDENCE if key in reason), "other")
