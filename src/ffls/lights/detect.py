@@ -429,22 +429,19 @@ def _start_on_plane(off: list[dict], on: list[dict]) -> list[dict]:
     centres on the plane; each started one keeps its verdict in ``"plane_reason"`` and its
     eq. (1) fit in ``"eq1_fit"`` (both restored when no refined test runs), and its record's
     ``"reason"`` is cleared.  Returns the started ones."""
-    good = [r["sphere_fit"].center for r in on]
-    if len(good) < 3 or not plane_defined(good) or not off:
+    plane = _plane_of([r["sphere_fit"].center for r in on])
+    if plane is None or not off:
         return []
-    P = np.array(good)
-    m = P.mean(axis=0)
-    n = np.linalg.svd(P - m)[2][2]
     started = []
     for r in off:
         if "sphere_fit" not in r or not r["reason"] or "off the plane" not in r["reason"]:
             continue
-        sight = normalize(np.asarray(r["sphere_fit"].center, dtype=np.float64))
-        if abs(float(sight @ n)) < 0.05:
-            continue  # the plane seen edge-on fixes no depth
         old = r["sphere_fit"]
-        r["sphere_fit"] = Sphere(sight * float(n @ m) / float(sight @ n), old.radius,
-                                 old.circle_px, old.edge_residual_px, old.edge_points)
+        there = _onto_plane(old.center, *plane)
+        if there is None:
+            continue
+        r["sphere_fit"] = Sphere(there, old.radius, old.circle_px, old.edge_residual_px,
+                                 old.edge_points)
         r["plane_reason"], r["reason"], r["eq1_fit"] = r["reason"], None, old
         started.append(r)
     return started
@@ -455,20 +452,36 @@ def _depth_from_plane(fitted: list[dict]) -> None:
     candidate circle's, whose radius is a pixel or two off — 15 cm of depth) is started on the
     plane of the fitted ones' centres instead, along its line of sight: they stand on one
     table.  Needs three fitted centres not in a line."""
-    good = [r["sphere_fit"].center for r in fitted if np.isfinite(r["sphere_fit"].edge_residual_px)]
-    if len(good) < 3 or not plane_defined(good):
+    plane = _plane_of([r["sphere_fit"].center for r in fitted
+                       if np.isfinite(r["sphere_fit"].edge_residual_px)])
+    if plane is None:
         return
-    P = np.array(good)
-    m = P.mean(axis=0)
-    n = np.linalg.svd(P - m)[2][2]
     for r in fitted:
         s = r["sphere_fit"]
         if np.isfinite(s.edge_residual_px):
             continue
-        sight = normalize(np.asarray(s.center, dtype=np.float64))
-        if abs(float(sight @ n)) < 0.05:
-            continue  # the plane seen edge-on fixes no depth
-        s.center = sight * float(n @ m) / float(sight @ n)
+        there = _onto_plane(s.center, *plane)
+        if there is not None:
+            s.center = there
+
+
+def _plane_of(centers: list) -> tuple[NDArray, NDArray] | None:
+    """The least-squares plane of three or more centres not in a line: (a point on it, its
+    unit normal), camera frame; None otherwise."""
+    if len(centers) < 3 or not plane_defined(centers):
+        return None
+    P = np.array(centers, dtype=np.float64)
+    m = P.mean(axis=0)
+    return m, np.linalg.svd(P - m)[2][2]
+
+
+def _onto_plane(center: ArrayLike, m: NDArray, n: NDArray) -> NDArray | None:
+    """The point of the plane (m, n) on the line of sight through `center`; None when the
+    plane is seen edge-on there (it fixes no depth)."""
+    sight = normalize(np.asarray(center, dtype=np.float64))
+    if abs(float(sight @ n)) < 0.05:
+        return None
+    return sight * float(n @ m) / float(sight @ n)
 
 
 def _detect_glossy(capture, paths: Sequence[Path], reference, max_photos: int,
