@@ -28,10 +28,10 @@ highlight's angle from the view).  So here:
    ‖(X − C) × L‖ = R.  A lit floor against a shadow is a clean step, unlike a glossy rim.  The
    centres and the photos' lights are fitted together (robust least squares) to both.
 
-`ffls.lights.detect.detect_glossy_spheres` puts these together (with the size and plane tests
-of matte spheres).  The directions themselves are then measured photo by photo as with hinted
-spheres (`ffls.lights.glossy`).  Two or fewer spheres fix no floor plane: their centres stay
-eq. (1)'s.
+`ffls.lights.glossy_spheres` puts these together (with the size and plane tests of matte
+spheres), and fits hinted glossy spheres with them.  The directions themselves are then
+measured photo by photo (`ffls.lights.glossy`).  Two or fewer spheres
+fix no floor plane: their centres stay eq. (1)'s.
 """
 
 from __future__ import annotations
@@ -698,7 +698,7 @@ def fit_glossy_centres(
 
 def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K: NDArray,
                       distortion: NDArray | None, highlights: NDArray | None = None,
-                      iterations: int = 2):
+                      iterations: int = 2, maximum: NDArray | None = None):
     """A first centre for a glossy sphere: eq. (1) on the sub-pixel edges of the log-maximum
     image (`ffls.lights.silhouette.radial_edges`, `ffls.lights.spheres.fit_center`), re-read
     about the fitted outline.
@@ -711,6 +711,11 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
     may be astray), the circle's own centre and eq. (1)'s distance R / sin α
     (`center_from_circle`) are taken.  (A black sphere seen from 20° reflects the bright floor
     in its lower part: its edges there came out 6 px inside.)
+
+    `maximum` (the linear maximum image, optional) is tried first: a shiny white sphere's
+    outline is a clean step there, which the logarithm moves outwards (its half level is
+    near the floor's: 9–10 mm too near on 40 px spheres of `tests/test_robust_model.py`,
+    against 1 mm), where a chrome one mirroring the floor has no clean edge at all.
 
     Returns
     -------
@@ -741,14 +746,15 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
         inside = np.hypot(own[:, 0] - u, own[:, 1] - v) <= r + 1.0
         return bool(len(own) == 0 or inside.mean() >= 0.95)
 
-    try:
-        # The matte spheres' fit first (its edge tests suit most glossy outlines too).
-        sph = fit_sphere(logmax, circ, radius, K, distortion)
+    # The matte spheres' fit first (its edge tests suit most glossy outlines too).
+    for image in ([] if maximum is None else [maximum]) + [logmax]:
+        try:
+            sph = fit_sphere(image, circ, radius, K, distortion)
+        except ValueError:
+            continue
         if near(sph.center) and np.isfinite(sph.edge_residual_px):
             return Sphere(sph.center, float(radius), sph.circle_px, sph.edge_residual_px,
                           sph.edge_points)
-    except ValueError:
-        pass
     pts, wts = radial_edges(logmax, circ, max_rim_falloff=np.inf)
     if len(pts) < 12:
         return fallback

@@ -1,0 +1,415 @@
+"""Glossy spheres of a capture: found without hints, or fitted at ``[spheres] circles`` hints.
+
+A glossy sphere's outline is a weak, ragged measure of its centre (`ffls.lights.glossy_detect`:
+a chrome rim mirrors what lies behind it, a black one's Fresnel rim blends into the floor), so
+both ways start from eq. (1) on the log-maximum image (`glossy_silhouette`) and end with the
+centres fitted to the photos' highlights and the spheres' shadows (`refine_glossy_centres`):
+
+- **without hints** (`detect_glossy_spheres`): candidates by their highlights, judged by size
+  and by the plane of their centres as matte ones are (`ffls.lights.evidence`);
+- **at hinted circles** (`fit_hinted_spheres`): hints win over every piece of evidence; a
+  matte sphere of a mixed set (``[spheres] kinds``) is fitted as a matte one.
+
+`glossy_spheres_for_capture` reads the photos for either (`ffls.lights.detect` calls it).
+Circles in pixels of the photos; centres in the camera frame, capture units.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from ffls.conventions import normalize
+from ffls.display import luminance
+from ffls.errors import CaptureError
+from ffls.lights.evidence import (
+    EDGE_ERROR_PX,
+    GLOSSY_EDGE_ERROR_PX,
+    GLOSSY_SIZE_SHARE,
+    assemble_spheres,
+    candidate_record,
+    plane_screen,
+    worst_off_plane,
+)
+from ffls.lights.spheres import Sphere, SpheresResult, fit_sphere, plane_defined
+from ffls.progress import ProgressCallback
+
+
+def detect_glossy_spheres(
+    stack: NDArray, radius: float, K: ArrayLike, distortion: ArrayLike | None = None,
+    stage_origin: ArrayLike | None = None, stage_up: ArrayLike | None = None,
+    coplanar: bool = True,
+):
+    """Find glossy spheres without hints and fit their centres (`ffls.lights.glossy_detect`).
+
+    Candidates by their highlights and outline, one circle a sphere chosen by the agreement
+    of their reflections (`glossy_candidates`, `choose_by_reflection`); each fitted by eq. (1)
+    on `log_max_image` (`ffls.lights.spheres.fit_sphere`).  With `coplanar`, a candidate whose
+    centre is far off the plane of the others' is not a sphere
+    (`ffls.lights.evidence.coplanar_evidence`, as for matte spheres), but eq. (1)'s glossy
+    depths are a loose measure: one it puts off the plane is started on it instead and judged
+    with the rest on the refined centres (`_start_on_plane`).  The silhouette's residual is no
+    evidence here (a glossy outline is ragged where it reflects what is behind it).  The kept
+    centres are then refined from the highlights and the shadows (`refine_glossy_centres`);
+    on them a candidate whose disc is not the size of a sphere of radius R there, then the one
+    farthest off the plane (`worst_off_plane`), is dropped and the rest refined again, until
+    none is.
+
+    Parameters
+    ----------
+    stack : (N, H, W) float — the photos' linear luminance (all of them, or an even spread).
+    radius : capture units; K, distortion : the camera; stage_origin, stage_up, coplanar : as
+        `ffls.lights.detect.detect_spheres`.
+
+    Returns
+    -------
+    SpheresResult — ``percentile`` is the log-maximum image; each kept sphere's candidate
+    record carries ``"glossy_refinement"`` (the fit's figures, `refine_glossy_centres`).
+
+    Raises
+    ------
+    CaptureError
+        No glossy sphere found or none could be fitted.
+    """
+    from ffls.lights.glossy_detect import (
+        glossy_candidates,
+        glossy_silhouette,
+        jsonable,
+        refine_glossy_centres,
+    )
+    from ffls.lights.silhouette import outline_circle
+
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    found, logmax, peaks = glossy_candidates(stack, radius=radius, K=K, distortion=dist)
+    if not any(r is None for _, _, r in found):
+        raise CaptureError("no glossy spheres found in the photos (no disc holds one highlight "
+                           "per photo; give [spheres] circles hints in ffls.toml)")
+    cands = []
+    for c, score, reason in found:
+        rec = candidate_record(c, score, reason)
+        cands.append(rec)
+        if reason is not None:
+            continue
+        if _cut_by_frame(c, logmax.shape):
+            # Its outline and its shadow are partly out of view: eq. (1) and the fit of the
+            # centres judge it blind (a shiny ball of the object so cut, 2 R above the table,
+            # was 12 cm off by eq. (1), made the joint fit refuse, and stayed a fifth sphere).
+            rec["reason"] = ("its disc is cut by the frame's edge, so its outline and shadow "
+                             "cannot be measured (frame the spheres whole, or give "
+                             "[spheres] circles hints)")
+            continue
+        sph = glossy_silhouette(logmax, c, radius, K, dist, peaks)
+        if not np.all(np.isfinite(sph.center)):
+            rec["reason"] = "the silhouette fit diverged (non-finite centre)"
+            continue
+        rec["sphere_fit"] = sph
+        rec["center_camera"] = [float(x) for x in sph.center]
+    fitted = [r for r in cands if "sphere_fit" in r]
+
+    def plane_test(fitted: list[dict], edge_error_px: float, what: str) -> list[dict]:
+        return plane_screen(fitted, radius, stage_up, edge_error_px, what)
+
+    every = fitted
+    if coplanar and fitted:
+        # Eq. (1)'s glossy depths are centimetres off: a loose test first (a shiny part of the
+        # object is metres off), the strict one on the refined centres below.
+        fitted = plane_test(fitted, GLOSSY_EDGE_ERROR_PX, f"eq. 1 with radius {radius:g}")
+    if not fitted:
+        raise CaptureError("no glossy sphere's silhouette could be fitted")
+    _depth_from_plane(fitted)
+    # Off the plane by eq. (1) alone: judged after the fit (started on the plane of the others,
+    # which it does not move).
+    on_trial = _start_on_plane([r for r in every if r["reason"] is not None], fitted) \
+        if coplanar else []
+    fitted = [r for r in every if r["reason"] is None]
+    silhouettes = {id(r): r["sphere_fit"] for r in fitted}
+    judged = False  # whether the refined centres' size and plane tests ran
+    while True:
+        start = np.array([silhouettes[id(r)].center for r in fitted])
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        for r, c in zip(fitted, refined, strict=True):
+            old = silhouettes[id(r)]
+            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
+                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
+                                     old.edge_points)
+            r["center_camera"] = [float(v) for v in c]
+            r["glossy_refinement"] = jsonable(info)
+        if not coplanar or "refused" in info or len(fitted) < 4:
+            break
+        # The refined centres are millimetres right: the size a sphere of radius R has there
+        # against the disc the candidate was found at (a shiny part of the object pulled into
+        # the floor's plane by the fit is the wrong size there), then the matte spheres'
+        # strict plane test.  A candidate either drops had pulled the others: they are fitted
+        # again without it, and tested again.
+        for r in fitted:
+            seen = float(r["circle_px"][2])
+            there = float(r["sphere_fit"].circle_px[2])
+            if abs(there - seen) > GLOSSY_SIZE_SHARE * there:
+                r["reason"] = (f"its disc ({seen:.1f} px) is not the size of a sphere of radius "
+                               f"{radius:g} where the highlights and shadows put it "
+                               f"({there:.1f} px): a shiny part of another size")
+        kept = [r for r in fitted if r["reason"] is None]
+        if len(kept) == len(fitted):
+            judged = True
+            if worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
+                               "fitted to the highlights and shadows") is None:
+                break
+            kept = [r for r in kept if r["reason"] is None]
+        if len(kept) < 3:
+            break
+        fitted = kept
+    for r in on_trial:
+        if not judged and r["reason"] is None:
+            # No refined evidence cleared it: eq. (1)'s verdict stands, and its centre.
+            r["reason"] = r.pop("plane_reason")
+            r["sphere_fit"] = r.pop("eq1_fit")
+            r["center_camera"] = [float(v) for v in r["sphere_fit"].center]
+            r.pop("glossy_refinement", None)
+        r.pop("plane_reason", None)
+        r.pop("eq1_fit", None)
+    return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
+                            np.asarray(logmax, dtype=np.float32))
+
+
+def fit_hinted_spheres(
+    stack: NDArray, hints: Sequence[Sequence[float]], kinds: Sequence[str], radius: float,
+    K: ArrayLike, distortion: ArrayLike | None = None,
+    stage_origin: ArrayLike | None = None, stage_up: ArrayLike | None = None,
+) -> SpheresResult:
+    """Spheres at hinted circles of which some are glossy: each glossy one started by eq. (1)
+    on the log-maximum image (`glossy_silhouette`), each matte one fitted by eq. (1) on the
+    maximum image (`ffls.lights.spheres.fit_sphere`, as `ffls.lights.detect.detect_spheres`
+    fits hinted spheres); with three or more glossy ones, their centres are then fitted to the
+    highlights and shadows (`refine_glossy_centres`; fewer fix no floor plane, and their
+    centres stay eq. (1)'s).
+
+    Why not the matte fit for all: a chrome sphere seen from above mirrors the lit floor in its
+    upper half, so its outline has no clean edge in the maximum image there (the glossy
+    grid's capture, hinted with its true circles: "no clean silhouette"), and eq. (1) on a
+    glossy outline is centimetres off in depth where the highlights put it within a
+    millimetre.  Hints win over evidence: no size, plane, shading or colour test drops one.
+
+    Parameters
+    ----------
+    stack : (N, H, W) float — the photos' linear luminance (all, or an even spread).
+    hints : (u, v, r_px) per hinted sphere; kinds : ``"matte"`` or ``"glossy"`` per hint.
+    radius : capture units; K (3, 3), distortion : the camera; stage_origin, stage_up : as
+        `ffls.lights.detect.detect_spheres`.
+
+    Returns
+    -------
+    SpheresResult — ``hinted``; each refined sphere's candidate record carries
+    ``"glossy_refinement"``.  ``percentile`` is the log-maximum image when all are glossy, the
+    maximum image otherwise.
+
+    Raises
+    ------
+    CaptureError
+        A hinted circle gives no fit.
+    """
+    from ffls.lights.glossy_detect import (
+        glossy_silhouette,
+        highlight_peaks,
+        jsonable,
+        log_max_image,
+        refine_glossy_centres,
+    )
+    from ffls.lights.silhouette import outline_circle
+
+    stack = np.asarray(stack)
+    K = np.asarray(K, dtype=np.float64)
+    dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
+    logmax = log_max_image(stack)
+    peaks = np.concatenate([highlight_peaks(stack[j])[0] for j in range(len(stack))]
+                           + [np.zeros((0, 2))])
+    # The per-pixel maximum is `ffls.lights.percentile.percentile_image` with k = 1.
+    maximum = stack.max(axis=0).astype(np.float64)
+    cands: list[dict] = []
+    for c, kind in zip(hints, kinds, strict=True):
+        circle = tuple(float(x) for x in c)
+        rec = candidate_record(circle, float("nan"), None)
+        cands.append(rec)
+        try:
+            sph = (glossy_silhouette(logmax, circle, radius, K, dist, peaks, maximum=maximum)
+                   if kind == "glossy" else fit_sphere(maximum, circle, radius, K, dist))
+        except ValueError:
+            raise CaptureError(f"no clean silhouette at the hinted circle {list(c)}") from None
+        if not np.all(np.isfinite(sph.center)):
+            raise CaptureError(f"the silhouette fit diverged at the hinted circle {list(c)}")
+        rec["sphere_fit"] = sph
+        rec["center_camera"] = [float(x) for x in sph.center]
+    glossy = [r for r, kind in zip(cands, kinds, strict=True) if kind == "glossy"]
+    if len(glossy) >= 3:
+        start = np.array([r["sphere_fit"].center for r in glossy])
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        for r, c in zip(glossy, refined, strict=True):
+            old = r["sphere_fit"]
+            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
+                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
+                                     old.edge_points)
+            r["center_camera"] = [float(v) for v in c]
+            r["glossy_refinement"] = jsonable(info)
+    image = logmax if "matte" not in kinds else maximum
+    return assemble_spheres(cands, logmax.shape, K, dist, True, stage_origin, stage_up,
+                            np.asarray(image, dtype=np.float32))
+
+
+def hint_kinds(spheres_params) -> list[str]:
+    """``"matte"`` or ``"glossy"`` per ``[spheres] circles`` hint: ``kinds``, else ``kind``
+    for every one."""
+    circles = spheres_params.circles or []
+    kinds = getattr(spheres_params, "kinds", None)
+    if kinds:
+        return [str(k) for k in kinds]
+    return [str(getattr(spheres_params, "kind", "matte"))] * len(circles)
+
+
+def glossy_spheres_for_capture(capture, paths: Sequence[Path], reference, max_photos: int,
+                               progress: ProgressCallback | None) -> SpheresResult:
+    """The spheres of a capture with glossy ones: `fit_hinted_spheres` at its
+    ``[spheres] circles`` hints, `detect_glossy_spheres` without.  On a stack of the photos'
+    luminance, reduced when large (`ffls.lights.glossy_detect.stack_photos`: its K is scaled to
+    match, and the centres are camera-frame, so they hold at full size; a matte sphere of a
+    mixed set is then fitted at the reduced size too)."""
+    from ffls.imaging.linear import load_radiance
+    from ffls.lights.glossy_detect import stack_photos
+
+    done = [0]
+
+    def load(p: Path) -> NDArray:
+        lum = luminance(load_radiance(p, capture.camera.response, reference).radiance)
+        done[0] += 1
+        if progress:
+            progress(done[0], min(len(paths), max_photos))
+        return lum
+
+    stack, factor = stack_photos(paths, load, max_photos)
+    K = np.asarray(capture.camera.K, dtype=np.float64)
+    dist = np.asarray(capture.camera.distortion, dtype=np.float64)
+    full_shape = (int(round(stack.shape[1] * factor)), int(round(stack.shape[2] * factor)))
+    K_small = _reduced_camera(K, factor)
+    hints = capture.spheres.circles
+    try:
+        if hints:
+            small = [((float(u) + 0.5) / factor - 0.5, (float(v) + 0.5) / factor - 0.5,
+                      float(r) / factor) for u, v, r in hints]
+            result = fit_hinted_spheres(stack, small, hint_kinds(capture.spheres),
+                                        capture.spheres.radius, K_small, dist,
+                                        stage_origin=capture.stage.origin,
+                                        stage_up=capture.stage.up)
+        else:
+            result = detect_glossy_spheres(stack, capture.spheres.radius, K_small, dist,
+                                           stage_origin=capture.stage.origin,
+                                           stage_up=capture.stage.up,
+                                           coplanar=getattr(capture.spheres, "coplanar", True))
+    except CaptureError as exc:
+        raise CaptureError(exc.problem, capture.root) from None
+    if factor > 1:
+        _to_full_size(result, factor, K, dist, full_shape)
+    return result
+
+
+def _reduced_camera(K: NDArray, factor: int) -> NDArray:
+    """K for photos reduced by blocks of `factor` (pixel centres at integers:
+    u' = (u + 0.5) / f − 0.5)."""
+    if factor <= 1:
+        return K
+    S = np.array([[1 / factor, 0, 0.5 / factor - 0.5], [0, 1 / factor, 0.5 / factor - 0.5],
+                  [0, 0, 1]])
+    return S @ K
+
+
+def _to_full_size(result: SpheresResult, factor: int, K: NDArray, dist: NDArray,
+                  full_shape: tuple[int, int]) -> None:
+    """A result found on photos reduced by `factor`, in place at their full size (camera K)."""
+    import cv2
+
+    from ffls.lights.silhouette import outline_circle
+
+    result.K, result.shape = K, full_shape
+    for s in result.spheres:
+        s.circle_px = outline_circle(s.center, s.radius, K, dist)
+    for rec in result.candidates:
+        u, v, r = rec["circle_px"]
+        rec["circle_px"] = [factor * (u + 0.5) - 0.5, factor * (v + 0.5) - 0.5, factor * r]
+    result.percentile = cv2.resize(np.asarray(result.percentile, np.float32),
+                                   (full_shape[1], full_shape[0]))
+
+
+def _cut_by_frame(circle: Sequence[float], shape: tuple[int, int]) -> bool:
+    """Whether the circle (u, v, r) pixels reaches past the image's edge (half a pixel
+    allowed: the outermost pixels' centres are the image's bounds)."""
+    u, v, r = (float(x) for x in circle)
+    h, w = shape
+    return u - r < -0.5 or v - r < -0.5 or u + r > w - 0.5 or v + r > h - 0.5
+
+
+def _start_on_plane(off: list[dict], on: list[dict]) -> list[dict]:
+    """Glossy candidates the loose plane test put off the plane of `on`, started on it instead
+    (along their line of sight, `_depth_from_plane`) to be judged on the refined centres.
+
+    Why: a glossy outline's eq. (1) radius can be 3 px off (a chrome sphere's lower rim
+    against its own contact shadow: 27.7 px for 24.9), 16 cm of depth, 2.1 R off the plane;
+    the refined centres' size test (`GLOSSY_SIZE_SHARE`: its disc against the size a sphere of
+    radius R has where the highlights and shadows put it) and strict plane test tell a sphere
+    from a shiny part of another size or height, which eq. (1)'s depth does not.  Needs three
+    centres on the plane; each started one keeps its verdict in ``"plane_reason"`` and its
+    eq. (1) fit in ``"eq1_fit"`` (both restored when no refined test runs), and its record's
+    ``"reason"`` is cleared.  Returns the started ones."""
+    plane = _plane_of([r["sphere_fit"].center for r in on])
+    if plane is None or not off:
+        return []
+    started = []
+    for r in off:
+        if "sphere_fit" not in r or not r["reason"] or "off the plane" not in r["reason"]:
+            continue
+        old = r["sphere_fit"]
+        there = _onto_plane(old.center, *plane)
+        if there is None:
+            continue
+        r["sphere_fit"] = Sphere(there, old.radius, old.circle_px, old.edge_residual_px,
+                                 old.edge_points)
+        r["plane_reason"], r["reason"], r["eq1_fit"] = r["reason"], None, old
+        started.append(r)
+    return started
+
+
+def _depth_from_plane(fitted: list[dict]) -> None:
+    """A glossy sphere whose outline gave no fit (``edge_residual_px`` NaN: its centre is the
+    candidate circle's, whose radius is a pixel or two off — 15 cm of depth) is started on the
+    plane of the fitted ones' centres instead, along its line of sight: they stand on one
+    table.  Needs three fitted centres not in a line."""
+    plane = _plane_of([r["sphere_fit"].center for r in fitted
+                       if np.isfinite(r["sphere_fit"].edge_residual_px)])
+    if plane is None:
+        return
+    for r in fitted:
+        s = r["sphere_fit"]
+        if np.isfinite(s.edge_residual_px):
+            continue
+        there = _onto_plane(s.center, *plane)
+        if there is not None:
+            s.center = there
+
+
+def _plane_of(centers: list) -> tuple[NDArray, NDArray] | None:
+    """The least-squares plane of three or more centres not in a line: (a point on it, its
+    unit normal), camera frame; None otherwise."""
+    if len(centers) < 3 or not plane_defined(centers):
+        return None
+    P = np.array(centers, dtype=np.float64)
+    m = P.mean(axis=0)
+    return m, np.linalg.svd(P - m)[2][2]
+
+
+def _onto_plane(center: ArrayLike, m: NDArray, n: NDArray) -> NDArray | None:
+    """The point of the plane (m, n) on the line of sight through `center`; None when the
+    plane is seen edge-on there (it fixes no depth)."""
+    sight = normalize(np.asarray(center, dtype=np.float64))
+    if abs(float(sight @ n)) < 0.05:
+        return None
+    return sight * float(n @ m) / float(sight @ n)
