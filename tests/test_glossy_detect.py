@@ -221,3 +221,38 @@ def test_a_shiny_ball_the_frame_cuts_is_not_taken_for_a_glossy_sphere(tmp_path):
     u, _, rr = cut[0]["circle_px"] if len(cut) == 1 else (np.nan,) * 3
     assert len(cut) == 1 and u - rr < 0  # the ball, reaching past the left edge
     assert len(errs) == 8 and max(errs) < 0.5
+
+
+def test_glossy_spheres_under_a_hand_held_lamp_are_centred_with_its_distances(tmp_path):
+    # A point light 3.7–6.2 stage radii away (0.45–0.75 m from spheres 0.12 m from the stage
+    # centre; the grid's hand-held lamp is 3.6–6.4): each sphere sees it from another
+    # direction, up to 20° apart, so no distant light agrees with the four highlights.  The
+    # distant fit of the centres refused (eq. (1)'s centres stood, centimetres off) or, where
+    # it was accepted, bent the centres to fit; fitted with each light's distance, the centres
+    # are within 1.5 mm (all about 1 mm too near, 0.09 % of their distance, from wherever the
+    # fit starts, the true centres too: a bias of the near model not found yet), the distances
+    # within 2 %, and the lights within half a degree.
+    rng = np.random.default_rng(7)
+    lights = []
+    for t in spread_lights(8, seed=1, theta_max=60.0):
+        d = np.asarray(t["direction"], dtype=np.float64)
+        r = float(rng.uniform(0.45, 0.75))
+        lights.append({"type": "point", "intensity": 2.0 * r * r,
+                       "position": (r * np.asarray(d)).tolist()})
+    truth = write_capture(tmp_path, SCENE, lights, ss=3)
+    text = (tmp_path / "ffls.toml").read_text()
+    (tmp_path / "ffls.toml").write_text(text.replace("[spheres]\n", '[spheres]\nkind = "glossy"\n'))
+    data = estimate_capture_lights(load_capture(tmp_path), jobs=1, use_cache=False)
+    assert len(data.spheres) == 4
+    for s in data.spheres:
+        assert np.min(np.linalg.norm(SCENE.centers_camera - np.asarray(s.center), axis=1)) < 1.5e-3
+    refinement = [c["glossy_refinement"] for c in data.extra["candidates"]
+                  if c["reason"] is None][0]
+    assert refinement["model"] == "near"
+    true_d = [float(np.linalg.norm(np.asarray(t["position_camera"])
+                                   - SCENE.centers_camera.mean(axis=0))) for t in truth["lights"]]
+    np.testing.assert_allclose(refinement["light_distances"], true_d, rtol=0.02)
+    assert all(e.ok for e in data.entries)
+    errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
+            for e, t in zip(data.entries, truth["lights"], strict=True)]
+    assert max(errs) < 0.5

@@ -135,6 +135,33 @@ def test_near_point_light_position():
     assert triangulate(C, np.tile([0.0, 0.0, 1.0], (4, 1))) is None
 
 
+def test_rays_meeting_at_a_near_light_are_told_from_a_distant_light_by_their_scatter():
+    # Four rays, their directions noisy by σ = 0.1° (their weights say 1°: ten times too
+    # large, as a glossy highlight's stated error is).  Towards a light 2 m away across a
+    # stage of 0.4 m they are 11° apart: the near light is significant whatever the weights'
+    # scale.  Towards a distant light the best meeting point fits no better than chance.
+    from ffls.lights.joint import rays_meet_significantly
+
+    rng = np.random.default_rng(3)
+    O = np.array([[-0.3, -0.25, 0.0], [0.3, -0.25, 0.0], [-0.3, 0.25, 0.0], [0.3, 0.25, 0.0]])
+    w = np.full(4, 1.0 / np.radians(1.0) ** 2)
+
+    def noisy(D):
+        return normalize(D + np.radians(0.1) * rng.normal(size=D.shape))
+
+    near_hits, far_hits = 0, 0
+    for _ in range(50):
+        X = 2.0 * normalize(rng.normal(size=3) * [0.5, 0.5, 0.2] + [0, 0, 1])
+        D = noisy(normalize(X - O))
+        near_hits += rays_meet_significantly(O, D, w, triangulate(O, D, w), 4.0)
+        D = noisy(np.tile(normalize(X), (4, 1)))
+        Y = triangulate(O, D, w)
+        far_hits += Y is not None and rays_meet_significantly(O, D, w, Y, 4.0)
+    assert near_hits == 50 and far_hits <= 1
+    # Two rays always nearly meet: they never vouch for a near light.
+    assert not rays_meet_significantly(O[:2], normalize(X - O[:2]), w[:2], X, 4.0)
+
+
 def test_two_sphere_light_checked_against_the_capture_distance():
     """Two spheres' rays always nearly meet, so a photo resting on two cannot vouch for its
     light's distance: one sphere lit from a nearer point (as a shadowed one reads) puts the

@@ -72,6 +72,10 @@ REFLECTION_CAP_DEG = 30.0
 # differ by up to 3.4° (integer peak pixels, the rough centre of `reflected_at_peaks`), and
 # the nearest-agreeing of them was no nearer the outline; a ring is 20° worse than its outline.
 SWITCH_COST_DEG = 5.0
+# The glossy centres' fit tries near lights when the distant fit's median highlight residual
+# is above this many standard errors, and takes them when they bring it below this share of it.
+NEAR_TRY_RMS = 1.0
+NEAR_GAIN = 0.5
 # Standard errors of the refinement's observations (pixels): a highlight's sub-pixel centre, a
 # shadow's edge point.
 HIGHLIGHT_SIGMA_PX = 0.15
@@ -397,13 +401,30 @@ def _reflected(rays: FloatArray, center: FloatArray, radius: float
     """The camera rays (M, 3) reflected off the sphere: (directions (M, 3), cos of the view
     angle (M,)).  A ray that misses is taken at the sphere's point nearest to it (so the
     residuals stay smooth while the centre moves)."""
+    d, cos_v, _ = _reflected_at(rays, center, radius)
+    return d, cos_v
+
+
+def _reflected_at(rays: FloatArray, center: FloatArray, radius: float
+                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """`_reflected`, and the points (M, 3) where the rays meet the sphere (camera frame)."""
     b = rays @ center
     disc = b * b - (center @ center - radius * radius)
     t = b - np.sqrt(np.maximum(disc, 0.0))
-    N = normalize(rays * t[:, None] - center)
+    Q = rays * t[:, None]
+    N = normalize(Q - center)
     cos_v = -np.einsum("ij,ij->i", N, rays)
     d = rays - 2.0 * (-cos_v)[:, None] * N
-    return normalize(d), cos_v
+    return normalize(d), cos_v, Q
+
+
+def towards_light(L: FloatArray, s: FloatArray | float, X: FloatArray, m: FloatArray
+                  ) -> FloatArray:
+    """Unit directions from the points X (M, 3) towards a light at m + L/s (camera frame):
+    ``normalize(L − s (X − m))``, L (M, 3) or (3,) unit, s ≥ 0 its inverse distance from m
+    (s = 0: the distant light L, and smooth through it)."""
+    s = np.asarray(s, dtype=np.float64)
+    return normalize(L - (s[..., None] if s.ndim else s) * (X - m))
 
 
 def floor_plane(centers: FloatArray, radius: float) -> tuple[FloatArray, float]:
@@ -419,34 +440,55 @@ def floor_plane(centers: FloatArray, radius: float) -> tuple[FloatArray, float]:
 
 
 def shadow_outline(center: FloatArray, radius: float, light: FloatArray, n: FloatArray,
-                   d: float, count: int = 180) -> tuple[FloatArray, FloatArray] | None:
-    """The edge of a sphere's shadow on the floor under a distant light.
+                   d: float, count: int = 180, position: FloatArray | None = None
+                   ) -> tuple[FloatArray, FloatArray] | None:
+    """The edge of a sphere's shadow on the floor under a distant light, or a point light at
+    `position`.
 
     The cylinder of radius R about the line through C along L meets the floor n·X = d in an
-    ellipse.  Returns (points (count, 3) on the floor, its centre (3,)), camera frame; None
-    when the light is below the floor's horizon (n·L < 0.1)."""
+    ellipse.  A point light P at distance D from C casts the cone of the lines from P tangent
+    to the sphere: they touch it on the circle about C + (R²/D²)(P − C) of radius
+    R √(1 − R²/D²) (`light` is then the unit direction from C towards P).  Returns (points
+    (count, 3) on the floor, its centre (3,)), camera frame; None when the light is below the
+    floor's horizon (n·L < 0.1) or inside the sphere."""
     nl = float(n @ light)
     if nl < 0.1:
         return None
     e1, e2 = tangent_basis(light)
     ang = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
-    Q = center + radius * (np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2)
-    t = (d - Q @ n) / nl
-    X = Q + t[:, None] * light
-    x0 = center + (d - center @ n) / nl * light
+    ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
+    if position is None:
+        Q = center + radius * ring
+        t = (d - Q @ n) / nl
+        X = Q + t[:, None] * light
+        x0 = center + (d - center @ n) / nl * light
+        return X, x0
+    P = np.asarray(position, dtype=np.float64)
+    D = float(np.linalg.norm(P - center))
+    if D <= radius * 1.001:
+        return None
+    q = (radius / D) ** 2
+    Q = center + q * (P - center) + radius * np.sqrt(1.0 - q) * ring
+    u = Q - P  # from the light through the tangent points, down to the floor
+    un = u @ n
+    if np.any(un >= 0):
+        return None
+    X = P + ((d - P @ n) / un)[:, None] * u
+    v = center - P
+    x0 = P + (d - P @ n) / float(v @ n) * v
     return X, x0
 
 
 def shadow_edges(image: NDArray, centers: FloatArray, k: int, radius: float, light: FloatArray,
                  n: FloatArray, d: float, K: NDArray, distortion: NDArray | None,
-                 reach_px: float = 3.5) -> FloatArray:
+                 reach_px: float = 3.5, position: FloatArray | None = None) -> FloatArray:
     """Sub-pixel points (P, 2) of sphere `k`'s shadow edge in one photo (`radial_edges` along
-    rays from the shadow's centre through its predicted outline), where the floor there is in
-    view: inside the image, off every sphere's disc (with a 2 px margin beyond the profile's
-    reach `reach_px`)."""
+    rays from the shadow's centre through its predicted outline, `shadow_outline`), where the
+    floor there is in view: inside the image, off every sphere's disc (with a 2 px margin
+    beyond the profile's reach `reach_px`)."""
     from ffls.lights.silhouette import outline_circle, radial_edges
 
-    got = shadow_outline(centers[k], radius, light, n, d)
+    got = shadow_outline(centers[k], radius, light, n, d, position=position)
     if got is None:
         return np.zeros((0, 2))
     X, x0 = got
@@ -508,18 +550,40 @@ def refine_glossy_centres(
     `centers`.
     """
     C0 = np.array(centers, dtype=np.float64)
-    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view)
+    C, info = _fit_and_again(stack, C0, radius, K, distortion, rounds, min_cos_view, restarts,
+                             near=False)
+    h_far = info.get("highlight_rms")
+    if "distant light per photo" in info.get("refused", "") or (
+            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS):
+        # The highlights disagree with one distant light per photo: near lights (a hand-held
+        # lamp) are fitted with their distances; refused too, the distant fit's record stands.
+        C_near, info_near = _fit_and_again(stack, C0, radius, K, distortion, rounds,
+                                           min_cos_view, restarts, near=True)
+        h_near = info_near.get("highlight_rms")
+        if "refused" not in info_near and ("refused" in info or h_near < NEAR_GAIN * h_far):
+            C, info = C_near, info_near
+        else:
+            info["near_refused"] = info_near.get("refused", f"no better ({h_near:.2f})")
+    if "moved_px" in info:
+        focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
+        info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
+    return C, info
+
+
+def _fit_and_again(stack: NDArray, C0: FloatArray, radius: float, K: ArrayLike,
+                   distortion: ArrayLike | None, rounds: int, min_cos_view: float,
+                   restarts: int, near: bool) -> tuple[FloatArray, dict]:
+    """`fit_glossy_centres` from C0, then `restarts` times from its own result (a refused
+    restart leaves the last accepted fit)."""
+    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view, near)
     for _ in range(restarts):
         if "refused" in info:
             break
         again, info_again = fit_glossy_centres(stack, C, radius, K, distortion, rounds,
-                                               min_cos_view)
+                                               min_cos_view, near)
         if "refused" in info_again:
             break
         C, info = again, info_again
-    if "moved_px" in info:
-        focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
-        info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
     return C, info
 
 
@@ -532,6 +596,7 @@ def _moved_px(c: FloatArray, c0: FloatArray, focal: float) -> float:
 def fit_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
+    near: bool = False,
 ) -> tuple[FloatArray, dict]:
     """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows.
 
@@ -546,6 +611,17 @@ def fit_glossy_centres(
     - a weak prior: eq. (1)'s silhouette centre, 2 px across the line of sight, R along it.
 
     The shadow edges are re-read about the fitted geometry each round.
+
+    With `near`, each photo's light is a point at m + Lⱼ/sⱼ (m the starting centres' mean),
+    its inverse distance 0 ≤ sⱼ ≤ 1/(2 ρ) a third unknown (ρ the largest distance of a
+    starting centre from m): a highlight's reflection is then compared with the direction
+    from its point Q towards the light, normalize(Lⱼ − sⱼ (Q − m)) (`towards_light`, smooth
+    through sⱼ = 0, the distant light), and a shadow edge point X lies on a line from the
+    light tangent to the sphere, ‖(X − Cₖ) × u‖ = R with u = normalize(Lⱼ − sⱼ (X − m))
+    (its edges read about the cone's outline, `shadow_outline`).  Under a hand-held light
+    1.4–2.5 m away, the highlights of four glossy spheres 0.4 m apart disagree with any one
+    direction by 10–16°: the distant fit refuses, and eq. (1)'s centres, 1–8 cm off, gave
+    lights 10° off.
 
     Parameters
     ----------
@@ -597,6 +673,9 @@ def fit_glossy_centres(
         L0.append(normalize(np.mean(ds, axis=0)))
     L0 = np.array(L0)
     bases = [tangent_basis(v) for v in L0]
+    m0 = C0.mean(axis=0)
+    s_max = 0.5 / max(float(np.max(np.linalg.norm(C0 - m0, axis=1))), 1e-9)
+    n_s = len(photos) if near else 0
     h_j = np.array([pj[j] for j, _, _, _ in obs])
     h_k = np.array([k for _, k, _, _ in obs])
     h_ray = np.array([r for _, _, r, _ in obs])
@@ -606,21 +685,26 @@ def fit_glossy_centres(
     prior_lat = 2.0 * z0 / focal  # 2 px across the line of sight
     prior_dep = np.full(k_n, radius)
 
+    n_ab = 2 * len(photos)
+
     def unpack(x):
         C = x[:3 * k_n].reshape(k_n, 3)
-        ab = x[3 * k_n:].reshape(-1, 2)
+        ab = x[3 * k_n:3 * k_n + n_ab].reshape(-1, 2)
         L = normalize(L0 + ab[:, :1] * np.array([b[0] for b in bases])
                       + ab[:, 1:] * np.array([b[1] for b in bases]))
-        return C, L
+        inv = x[3 * k_n + n_ab:] if near else np.zeros(len(photos))
+        return C, L, inv
 
     def residuals(x, sh_rays, sh_j, sh_k, sh_sig):
-        C, L = unpack(x)
+        C, L, inv = unpack(x)
         res = []
         for k in range(k_n):
             sel = h_k == k
             if sel.any():
-                d, _ = _reflected(h_ray[sel], C[k], radius)
-                diff = d - L[h_j[sel]]
+                d, _, Q = _reflected_at(h_ray[sel], C[k], radius)
+                target = towards_light(L[h_j[sel]], inv[h_j[sel]], Q, m0) if near \
+                    else L[h_j[sel]]
+                diff = d - target
                 e1 = np.array([bases[i][0] for i in h_j[sel]])
                 e2 = np.array([bases[i][1] for i in h_j[sel]])
                 res.append(np.einsum("ij,ij->i", diff, e1) / h_sig[sel])
@@ -629,7 +713,8 @@ def fit_glossy_centres(
             n, dd = floor_plane(C, radius)
             t = dd / (sh_rays @ n)
             X = sh_rays * t[:, None]
-            dist_line = np.linalg.norm(np.cross(X - C[sh_k], L[sh_j]), axis=1)
+            u = towards_light(L[sh_j], inv[sh_j], X, m0) if near else L[sh_j]
+            dist_line = np.linalg.norm(np.cross(X - C[sh_k], u), axis=1)
             res.append((dist_line - radius) / sh_sig)
         off = C - C0
         along = np.einsum("ij,ij->i", off, sight)
@@ -638,11 +723,11 @@ def fit_glossy_centres(
         res.append(along / prior_dep)
         return np.concatenate(res)
 
-    x = np.concatenate([C0.ravel(), np.zeros(2 * len(photos))])
+    x = np.concatenate([C0.ravel(), np.zeros(n_ab), np.full(n_s, 0.25 * s_max)])
     # The robust loss makes a far-off minimum cheap: each round moves a centre by at most two
     # radii (a light by 0.5 rad) from where the round starts.  (Eq. (1)'s glossy depths can be
     # 2.3 R off: a box of 2 R about them kept a black sphere 17 mm deep, and the others with it.)
-    step = np.concatenate([np.full(3 * k_n, 2.0 * radius), np.full(2 * len(photos), 0.5)])
+    step = np.concatenate([np.full(3 * k_n, 2.0 * radius), np.full(n_ab, 0.5)])
     sh_rays = np.zeros((0, 3))
     sh_j = sh_k = np.zeros(0, dtype=int)
     sh_sig = np.zeros(0)
@@ -651,12 +736,17 @@ def fit_glossy_centres(
     # off ended 1–2 cm off with a 3.5 px reach from the start).
     reaches = [10.0, 6.0] + [3.5] * max(1, rounds)
     for reach in reaches:
-        C, L = unpack(x)
+        C, L, inv = unpack(x)
         n, dd = floor_plane(C, radius)
         rays, js, ks, sig = [], [], [], []
         for j in photos:
             for k in range(k_n):
-                pts = shadow_edges(stack[j], C, k, radius, L[pj[j]], n, dd, K, dist, reach)
+                light, position = L[pj[j]], None
+                if near and inv[pj[j]] > 0:
+                    position = m0 + L[pj[j]] / inv[pj[j]]
+                    light = normalize(position - C[k])
+                pts = shadow_edges(stack[j], C, k, radius, light, n, dd, K, dist, reach,
+                                   position=position)
                 if len(pts) < 8:
                     continue
                 r = pixels_to_rays(pts, K, dist)
@@ -670,12 +760,15 @@ def fit_glossy_centres(
         if rays:
             sh_rays, sh_j, sh_k = np.concatenate(rays), np.concatenate(js), np.concatenate(ks)
             sh_sig = np.concatenate(sig)
+        lo, hi = x[:len(step)] - step, x[:len(step)] + step
+        if near:  # the inverse distances: anywhere from a distant light to 2 ρ from m
+            lo, hi = np.r_[lo, np.zeros(n_s)], np.r_[hi, np.full(n_s, s_max)]
         sol = least_squares(residuals, x, args=(sh_rays, sh_j, sh_k, sh_sig), loss="soft_l1",
-                            f_scale=3.0, x_scale="jac", max_nfev=200, bounds=(x - step, x + step))
+                            f_scale=3.0, x_scale="jac", max_nfev=200, bounds=(lo, hi))
         if not np.all(np.isfinite(sol.x)):
             return C0, {"refused": "the highlight and shadow fit diverged (non-finite centre)"}
         x = sol.x
-    C, L = unpack(x)
+    C, L, inv = unpack(x)
     r_all = residuals(x, sh_rays, sh_j, sh_k, sh_sig)
     n_h = 2 * len(obs)
     h_rms = float(np.sqrt(np.median(r_all[:n_h] ** 2)))
@@ -685,13 +778,18 @@ def fit_glossy_centres(
                 shadow_rms_px=float(np.sqrt(np.median(s_res ** 2)) * SHADOW_SIGMA_PX)
                 if len(s_res) else None,
                 moved_px=[_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)])
+    if near:
+        # Each photo's light distance from the centres' mean (None: fitted as distant).
+        info["model"] = "near"
+        info["light_distances"] = [None if q <= 1e-9 else float(np.linalg.norm(
+            L[i] / q + m0 - C.mean(axis=0))) for i, q in enumerate(inv)]
     if len(sh_rays) < 20 * k_n:
         info["refused"] = f"too few shadow edge points ({len(sh_rays)}) to pin the centres"
         return C0, info
     if h_rms > 4.0:
-        # The highlights do not agree on one distant light per photo (near lights?).
-        info["refused"] = (f"the highlights do not agree on one distant light per photo "
-                           f"(median residual {h_rms:.1f} standard errors)")
+        # The highlights do not agree on one light per photo (near lights, for the distant fit?).
+        info["refused"] = (f"the highlights do not agree on one {'near' if near else 'distant'}"
+                           f" light per photo (median residual {h_rms:.1f} standard errors)")
         return C0, info
     return C, info
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ffls.conventions import angle_between_deg, normalize, tangent_basis
 from ffls.lights.bounce import BounceShapes
@@ -88,6 +88,49 @@ def triangulate(centers: NDArray, directions: NDArray, weights: NDArray | None =
     if np.any(np.einsum("kj,kj->k", X - C, D) <= 0):
         return None
     return X
+
+
+def rays_meet_significantly(origins: NDArray, directions: NDArray, weights: NDArray,
+                            X: ArrayLike, significance: float) -> bool:
+    """Whether the rays (oₖ, dₖ) meet at the point X better than one direction explains them,
+    beyond chance: an F-test of the near light (3 unknowns) against the distant one (2).
+
+    χ² of either model is Σ wₖ θₖ², θₖ the angle of ray k from the model's direction at oₖ
+    (towards X; their weighted mean), each ray two angular observations; with n rays,
+    F = (χ²_distant − χ²_near) / (χ²_near / (2n − 3)) on (1, 2n − 3) degrees of freedom.  The
+    near light is significant when F's tail probability is below that of `significance`
+    standard errors of a normal variable (two-sided: 6.3 × 10⁻⁵ for 4).
+
+    Why: the test by the rays' parallax against their standard errors needs those errors
+    right in absolute terms, and a glossy highlight's (`ffls.lights.glossy.highlight_sigma`) is
+    an order of magnitude larger than its measured error; under a hand-held light 1.4–2.5 m
+    away, four glossy spheres' rays 10–16° apart met within 0.1° and were still taken as a
+    distant light, 1.3–3.0° off.  The F ratio depends on the weights' ratios only.  Needs
+    three rays or more (two always nearly meet: one degree of freedom).
+
+    Parameters
+    ----------
+    origins : (n, 3) float; directions : (n, 3) unit float; weights : (n,) float — 1/σ²;
+    X : (3,) float — the rays' least-squares meeting point (`triangulate`), same frame.
+    """
+    from scipy import stats
+
+    o = np.asarray(origins, dtype=np.float64)
+    D = normalize(np.asarray(directions, dtype=np.float64))
+    w = np.asarray(weights, dtype=np.float64)
+    n = len(o)
+    if n < 3:
+        return False
+    near = np.radians(angle_between_deg(D, normalize(np.asarray(X, np.float64)[None] - o)))
+    far = np.radians(angle_between_deg(D, mean_direction(D, w)[None]))
+    chi_near, chi_far = float(np.sum(w * near**2)), float(np.sum(w * far**2))
+    dof = 2 * n - 3
+    if not (np.isfinite(chi_near) and np.isfinite(chi_far)) or chi_far <= chi_near:
+        return False
+    if chi_near <= 0.0:
+        return True
+    p = float(stats.f.sf((chi_far - chi_near) / (chi_near / dof), 1, dof))
+    return p < float(2.0 * stats.norm.sf(significance))
 
 
 def mean_direction(directions: NDArray, weights: NDArray | None = None) -> FloatArray:

@@ -56,6 +56,7 @@ from ffls.lights.joint import (
     fit_joint,
     mean_direction,
     pair_inverse_distance,
+    rays_meet_significantly,
     triangulate,
 )
 from ffls.lights.lightsfile import (
@@ -591,7 +592,9 @@ def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], orig
             parallax = float(np.max(angle_between_deg(D, mean_direction(D, wts))))
             spread = float(np.degrees(np.sqrt(np.mean(se**2))))
             if (np.linalg.norm(X - O) < params.far_factor * stage_radius
-                    and parallax > params.near_significance * spread):
+                    and (parallax > params.near_significance * spread
+                         or rays_meet_significantly(origins[idx], D, wts, X,
+                                                    params.near_significance))):
                 position = X
     d = normalize(position - O) if position is not None else mean_direction(D, wts)
     entry = _entry(image, stage, d, position, scales, params, fits, disagreement, centers,
