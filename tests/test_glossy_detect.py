@@ -190,20 +190,23 @@ def _with_shiny_balls(folder, balls: list) -> tuple[Scene, list, list]:
 
 
 def test_shiny_parts_of_the_object_are_told_from_the_glossy_spheres(tmp_path):
-    # Two shiny balls of the object, as glossy as the spheres: one of 0.6 R on the floor
+    # Three shiny balls of the object, as glossy as the spheres: one of 0.6 R on the floor
     # between two spheres (eq. (1) with R puts it 18 R off the plane; started on the plane
     # instead, its disc is 13 px where a sphere would be 22 px), one of radius R on a post
-    # 2 R above the table, in the middle.  The raised one pulls the first joint fit of the
-    # centres: a real sphere ended 2.0 R off the plane with it, and was dropped, when every
-    # candidate off the plane was dropped at once.  Dropped one at a time, the farthest first,
-    # and fitted again, the four spheres stay and both balls are rejected with their reasons.
+    # 2 R above the table, in the middle, and one the same at the frame's edge, cut by it.
+    # The raised one pulls the joint fit of the centres: with the cut one in view too, a real
+    # sphere ended 4.3 R off the plane and the ball nearer, so the farthest was a real sphere,
+    # and dropping it lost the capture (the rest's fit refused, 6.4 standard errors; stop 16).
+    # The candidate without which the others agree is the ball: the four spheres stay, and
+    # each ball is rejected with its reason.
     r = SCENE.radius
     scene, errs, candidates = _with_shiny_balls(
-        tmp_path, [((0.085, 0.0, -0.4 * r), 0.6 * r), ((0.0, 0.0, 2.0 * r), r)])
+        tmp_path, [((0.085, 0.0, -0.4 * r), 0.6 * r), ((0.0, 0.0, 2.0 * r), r),
+                   ((0.0, -0.17, 2.0 * r), r)])
     rejected = [c for c in candidates if c["reason"]]
     balls = [rays_to_pixels(scene.stage.points_to_camera(np.array([c]))[0][None], scene.K)[0]
              for c, _, _ in scene.occluders]
-    for uv, why in zip(balls, ("size", "plane"), strict=True):
+    for uv, why in zip(balls, ("size", "plane", "frame"), strict=True):
         near = [c for c in rejected if np.hypot(c["circle_px"][0] - uv[0],
                                                 c["circle_px"][1] - uv[1]) < 3.0]
         assert len(near) == 1 and near[0]["evidence"] == why, (uv, rejected)

@@ -600,8 +600,15 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
     ``capture_inverse_distance``, against which a photo whose light rests on two spheres alone
     is checked (`ffls.lights.model.estimate_light`).  The calibration's ``neighbour_gain``
     (the light between neighbouring spheres its shading showed) becomes
-    ``params.neighbour_gain``.
+    ``params.neighbour_gain``.  When the glossy centres' fit measured the lights' distances
+    (``glossy_refinement`` ``model = "near"`` in the candidates), ``near_known`` is set: a
+    photo's glossy rays may be few or grazing (a lamp 14° above the floor: their stated
+    errors 7–28°, 9° of parallax, meeting within 0.7–2.3°), and one distant light for them
+    was 1.3° off.
     """
+    if params.near and any((r.get("glossy_refinement") or {}).get("model") == "near"
+                           for r in spheres.candidates if r.get("sphere") is not None):
+        params = replace(params, near_known=True)
     calibration = spheres.calibration or {}
     gain = calibration.get("neighbour_gain")
     if gain is not None:

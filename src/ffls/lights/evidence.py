@@ -130,7 +130,7 @@ def plane_screen(fitted: list[dict], radius: float, stage_up, edge_error_px: flo
         if np.isfinite(dd):
             r["plane_distance_radii"] = float(dd)
         if not ok:
-            r["reason"] = _off_plane(what, dd)
+            r["reason"] = off_plane_reason(what, dd)
     return [r for r in fitted if r["reason"] is None]
 
 
@@ -150,11 +150,12 @@ def worst_off_plane(fitted: list[dict], radius: float, stage_up, edge_error_px: 
     if on.all():
         return None
     worst = int(np.argmax(np.where(on, -np.inf, np.nan_to_num(dplane, nan=0.0))))
-    fitted[worst]["reason"] = _off_plane(what, float(dplane[worst]))
+    fitted[worst]["reason"] = off_plane_reason(what, float(dplane[worst]))
     return fitted[worst]
 
 
-def _off_plane(what: str, distance_radii: float) -> str:
+def off_plane_reason(what: str, distance_radii: float) -> str:
+    """A candidate's reason when its centre (found as `what` says) is off the spheres' plane."""
     return (f"its centre ({what}) is {distance_radii:.1f} radii off the plane of the other "
             "spheres' centres (a round part of another size or height; [spheres] coplanar = "
             "false if the spheres stand at different heights)")

@@ -772,9 +772,15 @@ def fit_glossy_centres(
     r_all = residuals(x, sh_rays, sh_j, sh_k, sh_sig)
     n_h = 2 * len(obs)
     h_rms = float(np.sqrt(np.median(r_all[:n_h] ** 2)))
+    # The residuals come sphere by sphere (both components of each of its highlights).
+    per_sphere, at = [], 0
+    for k in range(k_n):
+        m = 2 * int((h_k == k).sum())
+        per_sphere.append(float(np.sqrt(np.median(r_all[at:at + m] ** 2))) if m else None)
+        at += m
     s_res = r_all[n_h:n_h + len(sh_rays)]
     info.update(photos=len(photos), highlights=len(obs), shadow_points=int(len(sh_rays)),
-                highlight_rms=h_rms,
+                highlight_rms=h_rms, highlight_rms_per_sphere=per_sphere,
                 shadow_rms_px=float(np.sqrt(np.median(s_res ** 2)) * SHADOW_SIGMA_PX)
                 if len(s_res) else None,
                 moved_px=[_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)])

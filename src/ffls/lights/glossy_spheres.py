@@ -31,6 +31,8 @@ from ffls.lights.evidence import (
     GLOSSY_SIZE_SHARE,
     assemble_spheres,
     candidate_record,
+    coplanar_evidence,
+    off_plane_reason,
     plane_screen,
     worst_off_plane,
 )
@@ -145,9 +147,21 @@ def detect_glossy_spheres(
         # the floor's plane by the fit is the wrong size there), then the matte spheres'
         # strict plane test.  A candidate either drops had pulled the others: they are fitted
         # again without it, and tested again.
-        for r in fitted:
+        on_plane, _ = coplanar_evidence(
+            [r["sphere_fit"].center for r in fitted], radius,
+            [r["sphere_fit"].circle_px[2] for r in fitted], [r["score"] for r in fitted],
+            stage_up, EDGE_ERROR_PX)
+        for r, flat in zip(fitted, on_plane, strict=True):
             seen = float(r["circle_px"][2])
             there = float(r["sphere_fit"].circle_px[2])
+            if abs(there - seen) > GLOSSY_SIZE_SHARE * there and flat and _found_at_inner_ring(
+                    logmax, r["circle_px"], r["sphere_fit"].circle_px):
+                # A chrome sphere found at the ring where it mirrors the dark room (under near
+                # lights no one direction tells the ring from the outline, `choose_by_
+                # reflection`): the sphere is where the fit puts it, its outline is seen there.
+                r["found_at_px"], r["circle_px"] = r["circle_px"], [
+                    float(x) for x in r["sphere_fit"].circle_px]
+                continue
             if abs(there - seen) > GLOSSY_SIZE_SHARE * there:
                 r["reason"] = (f"its disc ({seen:.1f} px) is not the size of a sphere of radius "
                                f"{radius:g} where the highlights and shadows put it "
@@ -155,9 +169,24 @@ def detect_glossy_spheres(
         kept = [r for r in fitted if r["reason"] is None]
         if len(kept) == len(fitted):
             judged = True
-            if worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
-                               "fitted to the highlights and shadows") is None:
+            # A candidate whose own highlights the fit leaves far off the others' lights is
+            # not a sphere; the rest are fitted again without it.
+            stray = _stray_highlights(info)
+            if stray is not None:
+                k, own, others = stray
+                fitted[k]["reason"] = (
+                    f"its highlights are not a glossy sphere's highlights under the light the "
+                    f"others reflect (median residual {own:.1f} standard errors, the others' "
+                    f"{others:.2f}): a shiny part of the object")
+                _rather_the_odd_one(stack, fitted, fitted[k], silhouettes, radius, K, dist,
+                                    stage_up)
+                fitted = [r for r in fitted if r["reason"] is None]
+                continue
+            worst = worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
+                                    "fitted to the highlights and shadows")
+            if worst is None:
                 break
+            _rather_the_odd_one(stack, kept, worst, silhouettes, radius, K, dist, stage_up)
             kept = [r for r in kept if r["reason"] is None]
         if len(kept) < 3:
             break
@@ -173,6 +202,114 @@ def detect_glossy_spheres(
         r.pop("eq1_fit", None)
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _stray_highlights(info: dict) -> tuple[int, float, float] | None:
+    """The candidate whose own highlights the joint fit of the centres leaves farthest off,
+    when that is over `STRAY_RMS` standard errors and `STRAY_RATIO` times the others' median:
+    (its index in the fit, its median residual, the others'); else None.
+
+    Why: under a hand-held lamp (24 photos of the grid's glossy stage) a small shiny part of
+    the object, fitted with the four spheres and the lights' distances, was placed on the
+    floor's plane with an outline the object's edge seemed to show; its highlights stayed
+    12.8 standard errors off the lights the spheres agree on (theirs 0.11–0.18)."""
+    per = info.get("highlight_rms_per_sphere") or []
+    vals = np.array([np.nan if v is None else float(v) for v in per])
+    if len(vals) < 4 or not np.isfinite(vals).any():
+        return None
+    k = int(np.nanargmax(vals))
+    others = float(np.nanmedian(np.delete(vals, k)))
+    if vals[k] > STRAY_RMS and vals[k] > STRAY_RATIO * others:
+        return k, float(vals[k]), others
+    return None
+
+
+# A glossy candidate whose highlights the joint fit leaves more than this many standard errors
+# off, and this many times the others' median, is not a sphere (`_stray_highlights`).
+STRAY_RMS = 1.0
+STRAY_RATIO = 4.0
+
+
+def _found_at_inner_ring(logmax: NDArray, found: Sequence[float], outline: Sequence[float]
+                         ) -> bool:
+    """Whether a candidate's circle `found` (u, v, r pixels) lies inside the `outline` a sphere
+    of radius R has at its fitted centre, and that outline is seen in the log-maximum image
+    (`ffls.lights.glossy_detect.edge_support` at least `EDGE_SHARE` of the found circle's).
+
+    Why: under a hand-held lamp or an area light at 2 m, a chrome sphere of the grid's glossy
+    stage (24 photos) was found at its inner ring (19.7 px on a 24.9 px sphere); the
+    highlights and shadows put it right (25.4 px there), and the size test dropped it.  A
+    shiny part smaller than a sphere, fitted onto the floor's plane, lies inside the outline
+    too, but no outline is seen about it there (the floor); one of the object, where the
+    object's outline may be seen, is fitted off the spheres' plane (27 radii; the caller
+    asks for the plane first)."""
+    from ffls.lights.glossy_detect import EDGE_SHARE, edge_support
+
+    fu, fv, fr = (float(x) for x in found)
+    ou, ov, orr = (float(x) for x in outline)
+    if not (fr < orr and np.hypot(fu - ou, fv - ov) + fr <= orr + 1.5):
+        return False
+    return edge_support(logmax, outline) >= EDGE_SHARE * edge_support(logmax, found)
+
+
+def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhouettes: dict,
+                        radius: float, K: NDArray, dist: NDArray, stage_up) -> None:
+    """With five candidates or more, the one a test dropped (`worst`, its reason set) may be a
+    real sphere another candidate pulled: the candidate without which the rest agree
+    (`_odd_one_out`) is dropped instead, off their plane, and `worst` kept."""
+    if len(fitted) < 5:
+        return
+    odd = _odd_one_out(stack, fitted, silhouettes, radius, K, dist, stage_up)
+    if odd is None or odd[0] is worst:
+        return
+    worst["reason"] = None
+    odd[0]["reason"] = off_plane_reason(
+        "fitted to the highlights and shadows with the others, which agree without it", odd[1])
+    odd[0]["plane_distance_radii"] = odd[1]
+
+
+def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: float,
+                 K: NDArray, dist: NDArray, stage_up) -> tuple[dict, float] | None:
+    """The candidate without which the others' centres fit the highlights and shadows and lie
+    on one plane, with the least residual: (its record, its distance off their plane in radii,
+    from the joint fit's centre); None when no such set is found.
+
+    Why: a shiny ball of the object on a post 2 R high, fitted with four real spheres, left a
+    real sphere 4.3 R off the plane and itself nearer; dropped as the farthest, the real
+    sphere took the capture with it (the rest's fit refused, 6.4 standard errors).  Without
+    the ball, the four fit at 0.09 standard errors.  One fit a candidate, so only when one is
+    off the plane after a joint fit of five or more."""
+    from ffls.lights.glossy_detect import refine_glossy_centres
+
+    best = None
+    for i, r in enumerate(fitted):
+        rest = [q for j, q in enumerate(fitted) if j != i]
+        start = np.array([silhouettes[id(q)].center for q in rest])
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        if "refused" in info:
+            continue
+        radii = [_image_radius(c, radius, K, dist) for c in refined]
+        on, _ = coplanar_evidence(refined, radius, radii, [q["score"] for q in rest], stage_up,
+                                  EDGE_ERROR_PX)
+        if not on.all():
+            continue
+        if best is None or info["highlight_rms"] < best[0]:
+            best = (info["highlight_rms"], r, refined)
+    if best is None:
+        return None
+    _, r, refined = best
+    plane = _plane_of(list(refined))
+    if plane is None:
+        return None
+    m, n = plane
+    return r, float(abs(n @ (np.asarray(r["sphere_fit"].center) - m)) / radius)
+
+
+def _image_radius(center: ArrayLike, radius: float, K: NDArray, dist: NDArray) -> float:
+    """The image radius (pixels) of a sphere of `radius` at `center` (camera frame)."""
+    from ffls.lights.silhouette import outline_circle
+
+    return float(outline_circle(center, radius, K, dist)[2])
 
 
 def fit_hinted_spheres(

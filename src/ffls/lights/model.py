@@ -592,7 +592,7 @@ def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], orig
             parallax = float(np.max(angle_between_deg(D, mean_direction(D, wts))))
             spread = float(np.degrees(np.sqrt(np.mean(se**2))))
             if (np.linalg.norm(X - O) < params.far_factor * stage_radius
-                    and (parallax > params.near_significance * spread
+                    and (params.near_known or parallax > params.near_significance * spread
                          or rays_meet_significantly(origins[idx], D, wts, X,
                                                     params.near_significance))):
                 position = X

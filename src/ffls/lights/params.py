@@ -45,6 +45,10 @@ class LightsParams:
         errors, else the light is taken as distant (position null).
     far_factor : float — a light farther than this many times the spheres' distance from the
         scene centre is distant too (its position would mean nothing).
+    near_known : bool — the capture's lights are known to be near (the glossy centres' fit
+        measured their distances, `ffls.lights.glossy_detect.fit_glossy_centres`): glossy
+        rays that meet in front of the spheres, within `far_factor`, meet at the photo's light
+        without the test of their parallax (`ffls.lights.driver.capture_light_model`).
     emitter : str — a near light's emission: ``"lambertian"`` (a panel or diffuser aimed at the
         scene centre, as the paper's 10 cm light: intensity ∝ cos of the angle off its axis)
         or ``"isotropic"`` (a bare bulb).
@@ -156,6 +160,7 @@ class LightsParams:
     near: bool = True
     near_significance: float = 4.0
     far_factor: float = 50.0
+    near_known: bool = False
     emitter: str = "lambertian"
     min_spheres: int | None = None
     min_lit_pixels: int = 25
