@@ -79,8 +79,9 @@ ROWS = [
     Row("hand-held point 1.4-2.5 m", 0.75, light="point", layout="handheld", lamp="constant"),
     Row("glossy spheres (2 chrome, 2 black)", 0.5,
         stage=dict(finishes=("chrome", "black", "black", "chrome"))),
-    # Added at stop 16: glossy spheres found without hints under lights that are not distant
-    # (the centres' fit assumes distant ones); both fail (docs/benchmarks.md, stop 16).
+    # Added at stop 16: glossy spheres found without hints under lights that are not distant;
+    # both failed there (the centres' fit assumed distant lights), pass at 12 photos from
+    # stop 17 (docs/benchmarks.md).
     Row("glossy spheres, hand-held point 1.4-2.5 m", 0.5, light="point", layout="handheld",
         lamp="constant", stage=dict(finishes=("chrome", "black", "black", "chrome"))),
     Row("glossy spheres, area 10 cm at 2 m", 0.5, light="area",
