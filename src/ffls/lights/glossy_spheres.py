@@ -5,8 +5,10 @@ a chrome rim mirrors what lies behind it, a black one's Fresnel rim blends into 
 both ways start from eq. (1) on the log-maximum image (`glossy_silhouette`) and end with the
 centres fitted to the photos' highlights and the spheres' shadows (`refine_glossy_centres`):
 
-- **without hints** (`detect_glossy_spheres`): candidates by their highlights, judged by size
-  and by the plane of their centres as matte ones are (`ffls.lights.evidence`);
+- **without hints** (`detect_glossy_spheres`): candidates by their highlights, judged by their
+  size, by their own highlights' residual and by the plane of their centres as matte ones are
+  (`ffls.lights.evidence`), with near lights too (`_found_at_inner_ring`, `_stray_highlights`,
+  `_odd_one_out`);
 - **at hinted circles** (`fit_hinted_spheres`): hints win over every piece of evidence; a
   matte sphere of a mixed set (``[spheres] kinds``) is fitted as a matte one.
 
