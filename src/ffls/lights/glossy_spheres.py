@@ -81,10 +81,8 @@ def detect_glossy_spheres(
     from ffls.lights.glossy_detect import (
         glossy_candidates,
         glossy_silhouette,
-        jsonable,
         refine_glossy_centres,
     )
-    from ffls.lights.silhouette import outline_circle
 
     K = np.asarray(K, dtype=np.float64)
     dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
@@ -136,12 +134,7 @@ def detect_glossy_spheres(
         start = np.array([silhouettes[id(r)].center for r in fitted])
         refined, info = refine_glossy_centres(stack, start, radius, K, dist)
         for r, c in zip(fitted, refined, strict=True):
-            old = silhouettes[id(r)]
-            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
-                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
-                                     old.edge_points)
-            r["center_camera"] = [float(v) for v in c]
-            r["glossy_refinement"] = jsonable(info)
+            _take_refined(r, c, silhouettes[id(r)], info, radius, K, dist)
         if not coplanar or "refused" in info or len(fitted) < 4:
             break
         # The refined centres are millimetres right: the size a sphere of radius R has there
@@ -204,6 +197,20 @@ def detect_glossy_spheres(
         r.pop("eq1_fit", None)
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _take_refined(record: dict, center: ArrayLike, silhouette: Sphere, info: dict,
+                  radius: float, K: NDArray, dist: NDArray) -> None:
+    """A candidate's record at the centre the highlights and shadows put it (camera frame),
+    its outline there, its silhouette's edge figures kept, and the fit's figures."""
+    from ffls.lights.glossy_detect import jsonable
+    from ffls.lights.silhouette import outline_circle
+
+    c = np.asarray(center, dtype=np.float64)
+    record["sphere_fit"] = Sphere(c, float(radius), outline_circle(c, radius, K, dist),
+                                  silhouette.edge_residual_px, silhouette.edge_points)
+    record["center_camera"] = [float(v) for v in c]
+    record["glossy_refinement"] = jsonable(info)
 
 
 def _stray_highlights(info: dict) -> tuple[int, float, float] | None:
@@ -353,11 +360,9 @@ def fit_hinted_spheres(
     from ffls.lights.glossy_detect import (
         glossy_silhouette,
         highlight_peaks,
-        jsonable,
         log_max_image,
         refine_glossy_centres,
     )
-    from ffls.lights.silhouette import outline_circle
 
     stack = np.asarray(stack)
     K = np.asarray(K, dtype=np.float64)
@@ -386,12 +391,7 @@ def fit_hinted_spheres(
         start = np.array([r["sphere_fit"].center for r in glossy])
         refined, info = refine_glossy_centres(stack, start, radius, K, dist)
         for r, c in zip(glossy, refined, strict=True):
-            old = r["sphere_fit"]
-            r["sphere_fit"] = Sphere(np.asarray(c, dtype=np.float64), float(radius),
-                                     outline_circle(c, radius, K, dist), old.edge_residual_px,
-                                     old.edge_points)
-            r["center_camera"] = [float(v) for v in c]
-            r["glossy_refinement"] = jsonable(info)
+            _take_refined(r, c, r["sphere_fit"], info, radius, K, dist)
     image = logmax if "matte" not in kinds else maximum
     return assemble_spheres(cands, logmax.shape, K, dist, True, stage_origin, stage_up,
                             np.asarray(image, dtype=np.float32))
