@@ -69,6 +69,10 @@ class Row:
     lamp: str = "even"
     floor_albedo: float = 0.04
     stage: dict[str, Any] = field(default_factory=dict)
+    # Circle hints and their kinds in ffls.toml, as a user clicks them (a mixed set of matte
+    # and glossy spheres needs them: `[spheres] kinds`): each circle up to 2 px off, its
+    # radius up to 1 px (`write_hints`).
+    hints: bool = False
 
 
 ROWS = [
@@ -86,6 +90,10 @@ ROWS = [
         lamp="constant", stage=dict(finishes=("chrome", "black", "black", "chrome"))),
     Row("glossy spheres, area 10 cm at 2 m", 0.5, light="area",
         stage=dict(finishes=("chrome", "black", "black", "chrome"))),
+    # Added at stop 18: a mixed set (the issue's `kinds`), whose rays combine by their
+    # uncertainty; the only row with hints, as the contract asks for mixed sets.
+    Row("mixed: 2 matte, 2 glossy, circles and kinds hinted", 0.5, hints=True,
+        stage=dict(finishes=("chrome", "matte", "black", "matte"))),
     Row("decoys: yellow top, white ball 0.7R on the floor", 0.5,
         stage=dict(decoys=("yellow-top", "white-ball"))),
     Row("decoy: white ball on the post (above the table)", 0.5, stage=dict(decoys=("white-top",))),
@@ -138,7 +146,32 @@ def render(row: Row, args: argparse.Namespace) -> Path:
     took = time.perf_counter() - t
     if took > 5:
         print(f"  rendered {folder.name} in {took:.0f} s", file=sys.stderr)
+    if row.hints:
+        write_hints(folder, args.seed)
     return folder
+
+
+def write_hints(folder: Path, seed: int) -> None:
+    """``[spheres] circles`` and ``kinds`` in the capture's ffls.toml from truth.json, each
+    circle's centre moved up to 2 px and its radius up to 1 px (seeded), as a user's clicks
+    are; written again on every run (a cached render keeps its manifest otherwise)."""
+    from ffls.lights.silhouette import outline_circle
+
+    truth = json.loads((folder / "truth.json").read_text())
+    K = np.asarray(truth["K"], dtype=float)
+    rng = np.random.default_rng(1000 + seed)
+    circles, kinds = [], []
+    for sph in truth["spheres"]:
+        u, v, r = outline_circle(np.asarray(sph["center_camera"]), float(sph["radius"]), K)
+        du, dv = rng.uniform(-2.0, 2.0, 2)
+        circles.append(f"[{u + du:.1f}, {v + dv:.1f}, {r + rng.uniform(-1.0, 1.0):.1f}]")
+        kinds.append(f'"{sph["kind"]}"')
+    path = folder / "ffls.toml"
+    lines = [ln for ln in path.read_text().splitlines()
+             if ln.split("=")[0].strip() not in ("circles", "kinds", "kind")]
+    at = lines.index("[spheres]") + 1
+    lines[at:at] = [f"circles = [{', '.join(circles)}]", f"kinds = [{', '.join(kinds)}]"]
+    path.write_text("\n".join(lines) + "\n")
 
 
 def run_lights(folder: Path, jobs: int) -> tuple[dict | None, str, float]:

@@ -1,5 +1,6 @@
 """Glossy spheres without circle hints (issue 10, item 3): found by their highlights, centred by
-their highlights and their shadows on the floor (`ffls.lights.glossy_detect`)."""
+their highlights and their shadows on the floor (`ffls.lights.glossy_detect`,
+`ffls.lights.glossy_fit`)."""
 
 from __future__ import annotations
 
@@ -11,14 +12,11 @@ from ffls.conventions import angle_between_deg, normalize, pixels_to_rays, rays_
 from ffls.display import luminance
 from ffls.imaging.codec import read_exr
 from ffls.lights.driver import estimate_capture_lights
-from ffls.lights.glossy import glossy_pixels, highlight_candidates
-from ffls.lights.glossy_detect import (
-    choose_by_reflection,
-    refine_glossy_centres,
-    reflected_at_peaks,
-)
+from ffls.lights.glossy import glossy_pixels, highlight_candidates, highlight_sigma
+from ffls.lights.glossy_detect import choose_by_reflection, reflected_at_peaks
+from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX, fit_photo_light, refine_glossy_centres
 from ffls.lights.silhouette import outline_circle
-from sphere_scene import Scene, spread_lights, write_capture
+from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
 # Four black glossy spheres (albedo 3 %, a sharp Phong lobe) on a grey floor: dark discs whose
 # highlights are two or three pixels across, their shadows on the floor clean steps.
@@ -259,3 +257,49 @@ def test_glossy_spheres_under_a_hand_held_lamp_are_centred_with_its_distances(tm
     errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
             for e, t in zip(data.entries, truth["lights"], strict=True)]
     assert max(errs) < 0.5
+
+
+@pytest.mark.parametrize("near", [False, True])
+def test_a_grazing_lights_shadows_fix_it_where_its_highlights_do_not(near):
+    # Lights 10–20° above the floor put every highlight near a rim, where its centre fixes
+    # the light poorly (0.08–0.26° off for distant lights, the four spheres' directions
+    # weighted by their stated errors); their shadows, long on the floor, fix it.  At the
+    # true centres the highlights and shadows together are within 0.06° of the light, and a
+    # lamp's distance within 1 %.
+    rng = np.random.default_rng(3)
+    R, K, C = SCENE.radius, SCENE.K, SCENE.centers_camera
+    m = C.mean(axis=0)
+    highlight_errs, errs = [], []
+    for theta, phi in zip(rng.uniform(70.0, 80.0, 4), rng.uniform(0.0, 360.0, 4), strict=True):
+        light = directional(theta, phi)
+        d_stage = np.asarray(light["direction"], dtype=np.float64)
+        if near:
+            light = {"type": "point", "intensity": 0.72, "position": (0.6 * d_stage).tolist()}
+            true = normalize(SCENE.stage.points_to_camera(0.6 * d_stage[None])[0] - m)
+        else:
+            true = SCENE.stage.directions_to_camera(d_stage[None])[0]
+        image = luminance(render(SCENE, light, ss=3).astype(np.float64))
+        highlights, dirs, weights = [], [], []
+        for k, c in enumerate(C):
+            sp = glossy_pixels(c, R, K, None, image.shape)
+            y = image[sp.rows, sp.cols]
+            h = highlight_candidates(y, np.zeros(len(y), bool), sp, c, R, K)[0]
+            sigma = highlight_sigma(HIGHLIGHT_SIGMA_PX, K[0, 0] * R / np.linalg.norm(c),
+                                    float(h.normal @ h.view))
+            highlights.append((k, pixels_to_rays(np.asarray(h.center_px)[None], K)[0], sigma))
+            dirs.append(h.direction)
+            weights.append(sigma ** -2)
+        start = normalize(np.average(dirs, axis=0, weights=weights))
+        got = fit_photo_light(lambda windows, image=image: image, C, R, K, None, highlights,
+                              start, near=near)
+        assert got.refused is None and got.shadow_points > 100
+        if near:
+            assert got.position is not None
+            assert abs(np.linalg.norm(got.position - m) / 0.6 - 1.0) < 0.01
+        else:
+            assert got.position is None
+            highlight_errs.append(angle_between_deg(start, true))
+        errs.append(angle_between_deg(got.direction, true))
+    assert max(errs) < 0.1
+    if not near:
+        assert max(highlight_errs) > 0.1  # the case the shadows are for

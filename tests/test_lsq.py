@@ -6,7 +6,7 @@ import pytest
 from scipy.optimize import least_squares
 
 from ffls.imaging.windows import PixelImage, ScatteredPhotos
-from ffls.lights.lsq import levenberg_marquardt
+from ffls.lights.lsq import grouped_jacobian, levenberg_marquardt
 
 
 def _exp_problem(seed: int = 0):
@@ -88,3 +88,43 @@ def test_a_photo_known_at_a_few_pixels_reads_like_its_full_size_image():
     assert mask.dtype == np.bool_
     np.testing.assert_array_equal(mask[rows, cols], sat)
     np.testing.assert_array_equal(rad[rows, cols], rgb)
+
+
+def test_grouped_jacobian_is_the_dense_one_for_unknowns_of_disjoint_rows():
+    # Two shared unknowns and three of each of five blocks (a fit of five photos' lights and
+    # the spheres' centres): every block's residuals depend on the shared unknowns and on its
+    # own, and two residuals on the shared ones only.  Differenced together the columns give
+    # the analytic Jacobian as the dense differences do, one bound turning a step back.
+    rng = np.random.default_rng(2)
+    n_blocks, per = 5, 3
+    a = rng.normal(size=(n_blocks, 4, per))
+    row_owner = np.r_[np.repeat(np.arange(n_blocks), 4), -1, -1]
+    column_owner = np.r_[-1, -1, np.repeat(np.arange(n_blocks), per)]
+
+    def fun(x):
+        s, own = x[:2], x[2:].reshape(n_blocks, per)
+        rows = [np.sin(a[b] @ own[b]) * s[0] + s[1] ** 2 for b in range(n_blocks)]
+        return np.r_[np.concatenate(rows), s[0] * s[1], np.exp(s[0])]
+
+    def analytic(x):
+        s, own = x[:2], x[2:].reshape(n_blocks, per)
+        J = np.zeros((4 * n_blocks + 2, len(x)))
+        for b in range(n_blocks):
+            r = slice(4 * b, 4 * b + 4)
+            z = a[b] @ own[b]
+            J[r, 0] = np.sin(z)
+            J[r, 1] = 2 * s[1]
+            J[r, 2 + per * b:2 + per * (b + 1)] = (np.cos(z) * s[0])[:, None] * a[b]
+        J[-2, :2] = s[1], s[0]
+        J[-1, 0] = np.exp(s[0])
+        return J
+
+    x = rng.normal(size=2 + n_blocks * per)
+    lower, upper = np.full(len(x), -np.inf), np.full(len(x), np.inf)
+    upper[5] = x[5]  # at its upper bound: differenced backwards
+    J = grouped_jacobian(fun, x, lower, upper, column_owner, row_owner)
+    np.testing.assert_allclose(J, analytic(x), atol=2e-6)
+    calls = []
+    grouped_jacobian(lambda z: calls.append(1) or fun(z), x, lower, upper, column_owner,
+                     row_owner)
+    assert len(calls) == 1 + 2 + per  # not 1 + 17

@@ -395,3 +395,32 @@ def test_cli_response_without_times_names_the_photo(tmp_path, capsys):
     rc = main(["response", str(tmp_path), "-o", str(tmp_path / "r.json")])
     err = capsys.readouterr().err
     assert rc == 1 and "p0.png" in err and "--times" in err and err.count("\n") == 1
+
+
+def test_windows_read_in_two_looks_equal_the_photo_linearised_whole(tmp_path):
+    # A glossy photo's shadows are read after its highlights (`RadianceWindows`): what the two
+    # looks read is the whole photo's linearisation there, zero and unsaturated elsewhere, and
+    # a window read twice is read once.
+    from ffls.imaging.windows import RadianceWindows, load_radiance_windows
+
+    rng = np.random.default_rng(5)
+    codes = rng.integers(0, 256, size=(60, 80, 3), dtype=np.uint8)
+    codes[10:14, 20:24] = 255
+    path = tmp_path / "photo.png"
+    write_png(path, codes)
+    whole = R.load_radiance(path, "srgb")
+    first, second = (5, 30, 10, 40), (35, 58, 50, 79)
+    photo = RadianceWindows(path, "srgb")
+    photo.read([first])
+    got = photo.read([second, first])
+    both = load_radiance_windows(path, [first, second], "srgb")
+    for image in (got, both):
+        for r0, r1, c0, c1 in (first, second):
+            np.testing.assert_array_equal(image.radiance[r0:r1, c0:c1],
+                                          whole.radiance[r0:r1, c0:c1])
+            np.testing.assert_array_equal(image.saturated[r0:r1, c0:c1],
+                                          whole.saturated[r0:r1, c0:c1])
+        outside = np.ones((60, 80), bool)
+        outside[5:30, 10:40] = outside[35:58, 50:79] = False
+        assert not image.radiance[outside].any() and not image.saturated[outside].any()
+    assert got.saturated[10:14, 20:24].all()

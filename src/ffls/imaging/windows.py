@@ -59,7 +59,8 @@ def load_radiance_windows(
     the windows the radiance is 0 and nothing is saturated.  The full-size arrays are
     allocated zeroed (`numpy.zeros`: pages the windows do not touch are never written), and
     the per-pixel work — linearisation, the saturation mask, the exposure scale, non-finite
-    values set to NaN — is done on the windows alone.
+    values set to NaN — is done on the windows alone.  `RadianceWindows` reads more windows
+    of the same decoding later.
 
     Parameters
     ----------
@@ -75,30 +76,67 @@ def load_radiance_windows(
     ------
     ImageReadError, ResponseFileError
     """
-    decoded, bgr = _decode_as_stored(Path(path))
-    h, w = decoded.shape
-    radiance = np.zeros((h, w, 3), dtype=np.float32)
-    saturated = np.zeros((h, w), dtype=bool)
-    scale, meta = 1.0, dict(decoded.metadata)
-    for win in windows:
-        box = clip_window(win, (h, w))
-        if box is None:
-            continue
-        r0, r1, c0, c1 = box
-        pixels = decoded.pixels[r0:r1, c0:c1]
-        if bgr:
-            pixels = _to_rgb(pixels)
-        crop = replace(decoded, pixels=pixels,
-                       saturated=None if decoded.saturated is None
-                       else decoded.saturated[r0:r1, c0:c1])
-        lin = linearize(crop, response, reference_exposure)
-        rad = lin.radiance
-        if not np.all(np.isfinite(rad)):
-            rad = np.where(np.isfinite(rad), rad, np.nan).astype(np.float32)
-        radiance[r0:r1, c0:c1] = rad
-        saturated[r0:r1, c0:c1] = lin.saturated
-        scale = lin.exposure_scale
-    return LinearImage(radiance, saturated, scale, meta)
+    photo = RadianceWindows(path, response, reference_exposure)
+    photo.read(windows)
+    return photo.image
+
+
+class RadianceWindows:
+    """A photo decoded once and linearised window by window, as `load_radiance_windows`.
+
+    ``image`` is the `LinearImage` of what has been read so far (zero radiance and nothing
+    saturated elsewhere); `read` linearises more windows into it (a window read before is
+    skipped), so a fit may ask for pixels it only knows it needs after a first look (a glossy
+    sphere's shadow, once its highlight gave the light: `ffls.lights.driver`).
+
+    Parameters
+    ----------
+    path : the photo; response, reference_exposure : as `ffls.imaging.linear.load_radiance`.
+
+    Raises
+    ------
+    ImageReadError, ResponseFileError
+    """
+
+    def __init__(self, path: str | os.PathLike[str], response="linear",
+                 reference_exposure: Exposure | None = None) -> None:
+        self._decoded, self._bgr = _decode_as_stored(Path(path))
+        self._response, self._reference = response, reference_exposure
+        h, w = self._decoded.shape
+        self.image = LinearImage(np.zeros((h, w, 3), dtype=np.float32),
+                                 np.zeros((h, w), dtype=bool), 1.0,
+                                 dict(self._decoded.metadata))
+        self._done: set[Window] = set()
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(H, W) of the photo."""
+        return tuple(self._decoded.shape)
+
+    def read(self, windows: Sequence[Sequence[float]]) -> LinearImage:
+        """Linearise `windows` (r0, r1, c0, c1; full-resolution pixels, clipped) into
+        ``image``, and return it."""
+        decoded, image = self._decoded, self.image
+        for win in windows:
+            box = clip_window(win, decoded.shape)
+            if box is None or box in self._done:
+                continue
+            self._done.add(box)
+            r0, r1, c0, c1 = box
+            pixels = decoded.pixels[r0:r1, c0:c1]
+            if self._bgr:
+                pixels = _to_rgb(pixels)
+            crop = replace(decoded, pixels=pixels,
+                           saturated=None if decoded.saturated is None
+                           else decoded.saturated[r0:r1, c0:c1])
+            lin = linearize(crop, self._response, self._reference)
+            rad = lin.radiance
+            if not np.all(np.isfinite(rad)):
+                rad = np.where(np.isfinite(rad), rad, np.nan).astype(np.float32)
+            image.radiance[r0:r1, c0:c1] = rad
+            image.saturated[r0:r1, c0:c1] = lin.saturated
+            image.exposure_scale = lin.exposure_scale
+        return image
 
 
 def load_luminance_windows(

@@ -386,6 +386,13 @@ def calibrate_spheres(
                                 current.distortion, current.hinted,
                                 {"rms_threshold": thresholds}, current.percentile,
                                 current.up_known)
+    moved, glossy_record = glossy_centres_by_matte_lights(current, photos, params, rms,
+                                                          stage_origin, stage_up)
+    if moved is not current:
+        # The photos' lights again with the glossy spheres where their highlights put them.
+        current = moved
+        pixels = fit_pixels(current, params)
+        entries = [_estimate_or_reject(rad, sat, current, pixels, params) for rad, sat in photos]
     # The silhouettes' depths at l·v = 0, all photos at once under the lights just fitted
     # (`ffls.lights.limb.silhouette_depth`): freed of the limb's shading, of the blur and of the
     # shading's line of sight, within 1–2 mm on the generalisation grid (`docs/benchmarks.md`,
@@ -445,7 +452,80 @@ def calibrate_spheres(
         current.calibration["floor_albedo"] = floor_record
     if any(failed):
         current.calibration["failed"] = failed
+    if glossy_record is not None:
+        current.calibration["glossy_by_matte_lights"] = glossy_record
     return current
+
+
+def _estimate_or_reject(rad, sat, spheres: SpheresResult, pixels, params: LightsParams):
+    """`estimate_light`, a diverging fit a rejected entry (as in `ffls lights`)."""
+    try:
+        return estimate_light(rad, sat, spheres, pixels, params)
+    except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        return _rejected("", f"light estimation failed ({exc})")
+
+
+class _LuminanceAt:
+    """A photo's linear luminance read at pixel indices (``image[rows, cols]``) from its
+    radiance (an array or `ffls.imaging.windows.PixelImage`), made only where read."""
+
+    def __init__(self, radiance) -> None:
+        self.radiance = radiance
+        self.shape = tuple(radiance.shape[:2])
+
+    def __getitem__(self, index) -> NDArray:
+        return luminance(np.asarray(self.radiance[index], dtype=np.float64))
+
+
+def glossy_centres_by_matte_lights(
+    spheres: SpheresResult, photos: Sequence[tuple[NDArray, NDArray]], params: LightsParams,
+    relative_rms: Sequence[float | None], stage_origin: NDArray | None = None,
+    stage_up: NDArray | None = None,
+) -> tuple[SpheresResult, list[dict | None] | None]:
+    """A mixed set's glossy centres fitted to their highlights under the lights its matte
+    spheres measure (`ffls.lights.glossy_fit.fit_glossy_centre_to_lights`), and the stage
+    frame rebuilt with them (`calibrated_stage`, the matte spheres' `relative_rms`).
+
+    The matte spheres' lights come from them alone (`estimate_light` on the matte spheres):
+    a glossy sphere at eq. (1)'s centre, 2–4 cm off, would pull them.
+
+    Returns
+    -------
+    spheres : SpheresResult — `spheres` itself when there is nothing to do (no glossy sphere,
+        fewer than two matte ones) or every fit refused.
+    record : list or None — for ``calibration["glossy_by_matte_lights"]``: per sphere the
+        fit's ``photos``, ``highlight_rms``, ``moved_px`` and ``refused``, None for a matte
+        sphere; None when nothing was tried.
+    """
+    from ffls.lights.glossy_fit import fit_glossy_centre_to_lights
+
+    kinds = sphere_kinds(spheres, params)
+    matte = [k for k, kind in enumerate(kinds) if kind == "matte"]
+    glossy = [k for k, kind in enumerate(kinds) if kind == "glossy"]
+    if not glossy or len(matte) < 2 or len(photos) < 3:
+        return spheres, None
+    only_matte = replace(spheres, spheres=[spheres.spheres[k] for k in matte])
+    pixels = fit_pixels(only_matte, params)
+    entries = [_estimate_or_reject(rad, sat, only_matte, pixels, params) for rad, sat in photos]
+    directions = np.array([e.direction_camera if e.ok else np.full(3, np.nan)
+                           for e in entries], dtype=np.float64)
+    positions = [None if not e.ok or e.position_camera is None
+                 else np.asarray(e.position_camera, dtype=np.float64) for e in entries]
+    images = [_LuminanceAt(rad) for rad, _ in photos]
+    record: list[dict | None] = [None] * len(spheres.spheres)
+    new = list(spheres.spheres)
+    for k in glossy:
+        sph = spheres.spheres[k]
+        center, info = fit_glossy_centre_to_lights(images, sph.center, sph.radius, spheres.K,
+                                                   spheres.distortion, directions, positions)
+        record[k] = {key: info.get(key) for key in ("photos", "highlight_rms", "moved_px",
+                                                    "refused")}
+        if "refused" not in info:
+            new[k] = replace(sph, center=np.asarray(center, dtype=np.float64))
+    if all(r is None or r["refused"] is not None for r in record):
+        return spheres, record
+    return replace(spheres, spheres=new,
+                   stage=calibrated_stage(new, relative_rms, stage_origin, stage_up)), record
 
 
 def calibrated_stage(spheres: Sequence[Sphere], relative_rms: Sequence[float | None],

@@ -11,12 +11,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ffls.cache import read_cached, stamp_line
 from ffls.display import luminance
@@ -75,7 +76,7 @@ def estimate_photo_light(
         thinly sampled is read once more on a denser lattice (``extra["re_read_pixels"]``).
     """
     from ffls.imaging.luma import gather_luminance
-    from ffls.imaging.windows import gather_radiance, load_radiance_windows
+    from ffls.imaging.windows import RadianceWindows, gather_radiance
     from ffls.lights.glossy import sphere_kinds
 
     params = params or params_for_capture(capture)
@@ -86,12 +87,14 @@ def estimate_photo_light(
     try:
         # Only the spheres' pixels are linearised (issue 10: a 12-MP photo's float conversion
         # costs several times its decoding, and the fit reads a few thousand pixels of it).
-        at_pixels = None
+        at_pixels = read_luminance = None
         if "glossy" in sphere_kinds(spheres, params):
             # A highlight may sit anywhere on a glossy sphere, grazing rim included: read the
-            # whole discs, not only the pixels the shading fit uses.
-            linear = load_radiance_windows(path, sphere_windows(spheres), capture.camera.response,
-                                           reference_exposure)
+            # whole discs, not only the pixels the shading fit uses; the spheres' shadows on
+            # the floor are read once the highlights have placed them.
+            photo = RadianceWindows(path, capture.camera.response, reference_exposure)
+            linear = photo.read(sphere_windows(spheres))
+            read_luminance = luminance_reader(photo)
             metadata = linear.metadata
         else:
             rows, cols = pixel_union(pixels)
@@ -128,7 +131,7 @@ def estimate_photo_light(
         else:
             # Non-finite values are NaN already (load_radiance_windows).
             entry = estimate_light(linear.radiance, linear.saturated, spheres, pixels, params,
-                                   image=name)
+                                   image=name, read_luminance=read_luminance)
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         entry = _rejected(name, f"light estimation failed ({exc})")
     entry = guard_entry(entry)
@@ -217,6 +220,29 @@ def sphere_windows(spheres: SpheresResult, reach: float = 1.15, pad: float = 4.0
 
     return [circle_window(*outline_circle(s.center, s.radius, spheres.K, spheres.distortion),
                           reach=reach, pad=pad) for s in spheres.spheres]
+
+
+def luminance_reader(photo) -> Callable[[Sequence[Sequence[float]]], NDArray]:
+    """A photo's linear luminance (H, W) read window by window: given windows (r0, r1, c0, c1),
+    the luminance with them and every window read before (zero elsewhere, no NaN), from
+    `photo` (`ffls.imaging.windows.RadianceWindows`; only the new windows are converted)."""
+    from ffls.imaging.windows import clip_window
+
+    lum = np.zeros(photo.shape, dtype=np.float32)
+    done: set = set()
+
+    def read(windows: Sequence[Sequence[float]]) -> NDArray:
+        image = photo.read(windows)
+        for win in windows:
+            box = clip_window(win, photo.shape)
+            if box is None or box in done:
+                continue
+            done.add(box)
+            r0, r1, c0, c1 = box
+            lum[r0:r1, c0:c1] = np.nan_to_num(luminance(image.radiance[r0:r1, c0:c1]))
+        return lum
+
+    return read
 
 
 def guard_entry(entry: LightEntry) -> LightEntry:
@@ -609,6 +635,7 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
     if params.near and any((r.get("glossy_refinement") or {}).get("model") == "near"
                            for r in spheres.candidates if r.get("sphere") is not None):
         params = replace(params, near_known=True)
+    params = _measured_glossy_errors(spheres, params)
     calibration = spheres.calibration or {}
     gain = calibration.get("neighbour_gain")
     if gain is not None:
@@ -621,6 +648,33 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
                                                              float(held["spread"])))
         return params
     return replace(params, near=False)
+
+
+def _measured_glossy_errors(spheres: SpheresResult, params: LightsParams) -> LightsParams:
+    """`params` with the highlight and shadow-edge errors the glossy centres' fit measured
+    (``glossy_refinement``: its median residuals, in units of the errors it states, taken as
+    0.6745 standard deviations — the median of |r| for a normal law), when it was accepted.
+
+    Why: the stated errors are guesses; on the generalisation grid the fit's highlight
+    residuals are 0.05–0.14 of theirs, so in a photo's fit to its highlights and its shadows
+    (`ffls.lights.glossy_fit.fit_photo_light`) the shadows outweighed the highlights, and an
+    area light's soft shadow edges pulled the light 0.2–0.3° up."""
+    from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX
+
+    for record in spheres.candidates:
+        info = record.get("glossy_refinement") or {}
+        if record.get("sphere") is None or "refused" in info:
+            continue
+        h, s = info.get("highlight_rms"), info.get("shadow_rms_px")
+        if h is None or s is None or not (np.isfinite(h) and np.isfinite(s) and h > 0 and s > 0):
+            continue
+        return replace(params, glossy_highlight_px=float(HIGHLIGHT_SIGMA_PX * h / MEDIAN_ABS),
+                       glossy_shadow_px=float(s / MEDIAN_ABS))
+    return params
+
+
+# The median of |x| for a standard normal x: a median residual in standard deviations.
+MEDIAN_ABS = 0.6745
 
 
 # How many photos (evenly spread) are read both in colour and by their luma to decide whether

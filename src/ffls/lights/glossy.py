@@ -94,6 +94,24 @@ def reflect(view: NDArray, normal: NDArray) -> FloatArray:
     return normalize(2.0 * np.sum(N * V, axis=-1, keepdims=True) * N - V)
 
 
+def reflect_camera_rays(rays: FloatArray, center: FloatArray, radius: float
+                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Camera rays (M, 3) reflected off a sphere (camera frame): (unit directions (M, 3), the
+    cos of the view angle N·V (M,), the points (M, 3) where the rays meet the sphere).
+
+    The law of reflection as in `reflect`, the camera at the origin.  A ray that misses is taken
+    at the sphere's point nearest to it, so that residuals built on it stay smooth while the
+    centre moves (`ffls.lights.glossy_fit`)."""
+    b = rays @ center
+    disc = b * b - (center @ center - radius * radius)
+    t = b - np.sqrt(np.maximum(disc, 0.0))
+    Q = rays * t[:, None]
+    N = normalize(Q - center)
+    cos_v = -np.einsum("ij,ij->i", N, rays)
+    d = rays - 2.0 * (-cos_v)[:, None] * N
+    return normalize(d), cos_v, Q
+
+
 def glossy_pixels(center: NDArray, radius: float, K: NDArray, distortion: NDArray | None,
                   shape: tuple[int, int], min_cos_view: float = 0.05) -> SpherePixels:
     """Every pixel of a glossy sphere, one ray each, nearly to the rim (no highlight mask:

@@ -18,15 +18,10 @@ highlight's angle from the view).  So here:
    spheres' by their reflections, which with distant lights agree on one direction a photo
    (`choose_by_reflection`).  Size, eq. (1) and the plane of the centres then judge them as
    they judge matte ones (`ffls.lights.detect.detect_spheres`).
-2. **Centres from the highlights and the shadows** (`refine_glossy_centres`).  With the lights
-   distant, every sphere of one photo must reflect the *same* light: the highlights pin the
-   spheres' positions relative to one another, but not a shift common to all (a translation δ
-   of every sphere is undone by turning every light by 2δ/R).  That common shift is pinned by
-   the spheres' shadows on the floor: the floor is the plane R below the centres (they rest on
-   it), and each shadow's outline is the sphere's silhouette *seen from the light* — eq. (1)
-   with the light as an orthographic camera: every floor point X of a shadow's edge satisfies
-   ‖(X − C) × L‖ = R.  A lit floor against a shadow is a clean step, unlike a glossy rim.  The
-   centres and the photos' lights are fitted together (robust least squares) to both.
+2. **Centres from the highlights and the shadows**: the centres found here are only a start;
+   `ffls.lights.glossy_fit` fits them and the photos' lights to the highlights and to the
+   spheres' shadows on the floor (`ffls.lights.shadows`), and `glossy_silhouette` gives that
+   fit its start (eq. (1) on the log-maximum image).
 
 `ffls.lights.glossy_spheres` puts these together (with the size and plane tests of matte
 spheres), and fits hinted glossy spheres with them.  The directions themselves are then
@@ -41,7 +36,8 @@ from collections.abc import Sequence
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.conventions import normalize, pixels_to_rays, rays_to_pixels, tangent_basis
+from ffls.conventions import pixels_to_rays
+from ffls.lights.glossy import reflect_camera_rays
 
 FloatArray = NDArray[np.float64]
 
@@ -72,14 +68,7 @@ REFLECTION_CAP_DEG = 30.0
 # differ by up to 3.4° (integer peak pixels, the rough centre of `reflected_at_peaks`), and
 # the nearest-agreeing of them was no nearer the outline; a ring is 20° worse than its outline.
 SWITCH_COST_DEG = 5.0
-# The glossy centres' fit tries near lights when the distant fit's median highlight residual
-# is above this many standard errors, and takes them when they bring it below this share of it.
-NEAR_TRY_RMS = 1.0
-NEAR_GAIN = 0.5
-# Standard errors of the refinement's observations (pixels): a highlight's sub-pixel centre, a
-# shadow's edge point.
-HIGHLIGHT_SIGMA_PX = 0.15
-SHADOW_SIGMA_PX = 0.2
+
 
 
 def log_max_image(stack: NDArray) -> FloatArray:
@@ -294,7 +283,7 @@ def reflected_at_peaks(circle: Sequence[float], peaks: Sequence[NDArray], radius
 
     The sphere is eq. (1)'s rough one for the circle (`ffls.lights.spheres.center_from_circle`:
     its centre on the ray through the circle's, at R / sin α); the direction is the camera ray
-    through the peak pixel reflected there (`_reflected`)."""
+    through the peak pixel reflected there (`ffls.lights.glossy.reflect_camera_rays`)."""
     from ffls.lights.spheres import center_from_circle
 
     c = np.asarray(circle, dtype=np.float64)
@@ -305,7 +294,7 @@ def reflected_at_peaks(circle: Sequence[float], peaks: Sequence[NDArray], radius
         hit = np.hypot(p[:, 0] - c[0], p[:, 1] - c[1]) < 0.95 * c[2]
         if hit.sum() == 1:
             ray = pixels_to_rays(p[hit], K, distortion)
-            out[j] = _reflected(ray, center, radius)[0][0]
+            out[j] = reflect_camera_rays(ray, center, radius)[0][0]
     return out
 
 
@@ -396,410 +385,6 @@ def choose_by_reflection(groups: Sequence[Sequence[Sequence[float]]], peaks: Seq
 # --------------------------------------------------------------------------------------------
 
 
-def _reflected(rays: FloatArray, center: FloatArray, radius: float
-               ) -> tuple[FloatArray, FloatArray]:
-    """The camera rays (M, 3) reflected off the sphere: (directions (M, 3), cos of the view
-    angle (M,)).  A ray that misses is taken at the sphere's point nearest to it (so the
-    residuals stay smooth while the centre moves)."""
-    d, cos_v, _ = _reflected_at(rays, center, radius)
-    return d, cos_v
-
-
-def _reflected_at(rays: FloatArray, center: FloatArray, radius: float
-                  ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """`_reflected`, and the points (M, 3) where the rays meet the sphere (camera frame)."""
-    b = rays @ center
-    disc = b * b - (center @ center - radius * radius)
-    t = b - np.sqrt(np.maximum(disc, 0.0))
-    Q = rays * t[:, None]
-    N = normalize(Q - center)
-    cos_v = -np.einsum("ij,ij->i", N, rays)
-    d = rays - 2.0 * (-cos_v)[:, None] * N
-    return normalize(d), cos_v, Q
-
-
-def towards_light(L: FloatArray, s: FloatArray | float, X: FloatArray, m: FloatArray
-                  ) -> FloatArray:
-    """Unit directions from the points X (M, 3) towards a light at m + L/s (camera frame):
-    ``normalize(L − s (X − m))``, L (M, 3) or (3,) unit, s ≥ 0 its inverse distance from m
-    (s = 0: the distant light L, and smooth through it)."""
-    s = np.asarray(s, dtype=np.float64)
-    return normalize(L - (s[..., None] if s.ndim else s) * (X - m))
-
-
-def floor_plane(centers: FloatArray, radius: float) -> tuple[FloatArray, float]:
-    """The floor the spheres rest on, (n, d) with n·X = d: the plane of the centres (least
-    squares) moved R along its normal away from the camera (at the origin); n points up
-    (towards the camera's side)."""
-    m = centers.mean(axis=0)
-    _, _, vt = np.linalg.svd(centers - m)
-    n = vt[2]
-    if n @ (-m) < 0:
-        n = -n
-    return n, float(n @ m - radius)
-
-
-def shadow_outline(center: FloatArray, radius: float, light: FloatArray, n: FloatArray,
-                   d: float, count: int = 180, position: FloatArray | None = None
-                   ) -> tuple[FloatArray, FloatArray] | None:
-    """The edge of a sphere's shadow on the floor under a distant light, or a point light at
-    `position`.
-
-    The cylinder of radius R about the line through C along L meets the floor n·X = d in an
-    ellipse.  A point light P at distance D from C casts the cone of the lines from P tangent
-    to the sphere: they touch it on the circle about C + (R²/D²)(P − C) of radius
-    R √(1 − R²/D²) (`light` is then the unit direction from C towards P).  Returns (points
-    (count, 3) on the floor, its centre (3,)), camera frame; None when the light is below the
-    floor's horizon (n·L < 0.1) or inside the sphere."""
-    nl = float(n @ light)
-    if nl < 0.1:
-        return None
-    e1, e2 = tangent_basis(light)
-    ang = np.linspace(0.0, 2.0 * np.pi, count, endpoint=False)
-    ring = np.cos(ang)[:, None] * e1 + np.sin(ang)[:, None] * e2
-    if position is None:
-        Q = center + radius * ring
-        t = (d - Q @ n) / nl
-        X = Q + t[:, None] * light
-        x0 = center + (d - center @ n) / nl * light
-        return X, x0
-    P = np.asarray(position, dtype=np.float64)
-    D = float(np.linalg.norm(P - center))
-    if D <= radius * 1.001:
-        return None
-    q = (radius / D) ** 2
-    Q = center + q * (P - center) + radius * np.sqrt(1.0 - q) * ring
-    u = Q - P  # from the light through the tangent points, down to the floor
-    un = u @ n
-    if np.any(un >= 0):
-        return None
-    X = P + ((d - P @ n) / un)[:, None] * u
-    v = center - P
-    x0 = P + (d - P @ n) / float(v @ n) * v
-    return X, x0
-
-
-def shadow_edges(image: NDArray, centers: FloatArray, k: int, radius: float, light: FloatArray,
-                 n: FloatArray, d: float, K: NDArray, distortion: NDArray | None,
-                 reach_px: float = 3.5, position: FloatArray | None = None) -> FloatArray:
-    """Sub-pixel points (P, 2) of sphere `k`'s shadow edge in one photo (`radial_edges` along
-    rays from the shadow's centre through its predicted outline, `shadow_outline`), where the
-    floor there is in view: inside the image, off every sphere's disc (with a 2 px margin
-    beyond the profile's reach `reach_px`)."""
-    from ffls.lights.silhouette import outline_circle, radial_edges
-
-    got = shadow_outline(centers[k], radius, light, n, d, position=position)
-    if got is None:
-        return np.zeros((0, 2))
-    X, x0 = got
-    if np.any(X[:, 2] <= 0) or x0[2] <= 0:
-        return np.zeros((0, 2))
-    pts = rays_to_pixels(X, K, distortion)
-    c0 = rays_to_pixels(x0[None], K, distortion)[0]
-    h, w = image.shape
-    m = reach_px + 1.0
-    ok = (pts[:, 0] > m) & (pts[:, 0] < w - 1 - m) & (pts[:, 1] > m) & (pts[:, 1] < h - 1 - m)
-    for c in centers:
-        u, v, r = outline_circle(c, radius, K, distortion)
-        ok &= np.hypot(pts[:, 0] - u, pts[:, 1] - v) > r + 2.0 + reach_px
-    if ok.sum() < 10:
-        return np.zeros((0, 2))
-    r_mean = float(np.mean(np.linalg.norm(pts - c0, axis=1)))
-    if not r_mean > 3.0:
-        return np.zeros((0, 2))
-    got_pts, _ = radial_edges(image, (c0[0], c0[1], r_mean), center_px=c0, outline=pts[ok],
-                              half_width=reach_px, max_rim_falloff=np.inf)
-    return got_pts
-
-
-def _observed_highlights(stack: NDArray, centers: FloatArray, radius: float, K: NDArray,
-                         distortion: NDArray | None) -> list[list]:
-    """Per photo, per sphere, the chosen highlight (`ffls.lights.glossy`) or None."""
-    from ffls.lights.glossy import choose_consistent, glossy_pixels, highlight_candidates
-
-    shape = stack.shape[1:]
-    pix = [glossy_pixels(c, radius, K, distortion, shape) for c in centers]
-    out = []
-    for j in range(len(stack)):
-        cands = []
-        for c, sp in zip(centers, pix, strict=True):
-            if len(sp) < 10:
-                cands.append([])
-                continue
-            y = np.asarray(stack[j], dtype=np.float64)[sp.rows, sp.cols]
-            cands.append(highlight_candidates(y, np.zeros(len(y), bool), sp, c, radius, K,
-                                              distortion))
-        out.append(choose_consistent(cands))
-    return out
-
-
-def refine_glossy_centres(
-    stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
-    distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
-    restarts: int = 1,
-) -> tuple[FloatArray, dict]:
-    """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows
-    (`fit_glossy_centres`), then fitted again `restarts` times about the centres found.
-
-    Why again: the fit's weak prior holds each centre near where it starts, and a glossy
-    silhouette can start 5–10 px off (24 photos of the generalisation grid's glossy stage: a
-    chrome disc found 5 px wide of its radius); held there, the four centres ended +0.3 to
-    +1.0 mm too deep and the lights 0.1–0.2° off.  Started from its own result, the prior no
-    longer pulls away from what the highlights and shadows say (every depth within 0.3 mm).
-    A restart that is refused leaves the first fit's centres.  ``moved_px`` counts from
-    `centers`.
-    """
-    C0 = np.array(centers, dtype=np.float64)
-    C, info = _fit_and_again(stack, C0, radius, K, distortion, rounds, min_cos_view, restarts,
-                             near=False)
-    h_far = info.get("highlight_rms")
-    if "distant light per photo" in info.get("refused", "") or (
-            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS):
-        # The highlights disagree with one distant light per photo: near lights (a hand-held
-        # lamp) are fitted with their distances; refused too, the distant fit's record stands.
-        C_near, info_near = _fit_and_again(stack, C0, radius, K, distortion, rounds,
-                                           min_cos_view, restarts, near=True)
-        h_near = info_near.get("highlight_rms")
-        if "refused" not in info_near and ("refused" in info or h_near < NEAR_GAIN * h_far):
-            C, info = C_near, info_near
-        else:
-            info["near_refused"] = info_near.get("refused", f"no better ({h_near:.2f})")
-    if "moved_px" in info:
-        focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
-        info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
-    return C, info
-
-
-def _fit_and_again(stack: NDArray, C0: FloatArray, radius: float, K: ArrayLike,
-                   distortion: ArrayLike | None, rounds: int, min_cos_view: float,
-                   restarts: int, near: bool) -> tuple[FloatArray, dict]:
-    """`fit_glossy_centres` from C0, then `restarts` times from its own result (a refused
-    restart leaves the last accepted fit)."""
-    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view, near)
-    for _ in range(restarts):
-        if "refused" in info:
-            break
-        again, info_again = fit_glossy_centres(stack, C, radius, K, distortion, rounds,
-                                               min_cos_view, near)
-        if "refused" in info_again:
-            break
-        C, info = again, info_again
-    return C, info
-
-
-def _moved_px(c: FloatArray, c0: FloatArray, focal: float) -> float:
-    """How far a centre moved from c0 across the line of sight, in pixels."""
-    return float(focal * np.linalg.norm(np.cross(c - c0, c0 / np.linalg.norm(c0)))
-                 / np.linalg.norm(c0))
-
-
-def fit_glossy_centres(
-    stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
-    distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
-    near: bool = False,
-) -> tuple[FloatArray, dict]:
-    """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows.
-
-    Unknowns: every centre Cₖ and every photo's (distant) light Lⱼ.  Residuals, each in units
-    of its standard error, soft-L1 loss:
-
-    - a highlight: the camera ray through its sub-pixel centre, reflected off sphere k
-      (law of reflection, `ffls.lights.glossy`), against Lⱼ; error 2σ/(r cos θ_v);
-    - a shadow edge point: its camera ray meets the floor (the centres' plane lowered by R,
-      `floor_plane`) at X, and ‖(X − Cₖ) × Lⱼ‖ − R = 0 (eq. (1), seen from the light); error
-      σ px on the floor;
-    - a weak prior: eq. (1)'s silhouette centre, 2 px across the line of sight, R along it.
-
-    The shadow edges are re-read about the fitted geometry each round.
-
-    With `near`, each photo's light is a point at m + Lⱼ/sⱼ (m the starting centres' mean),
-    its inverse distance 0 ≤ sⱼ ≤ 1/(2 ρ) a third unknown (ρ the largest distance of a
-    starting centre from m): a highlight's reflection is then compared with the direction
-    from its point Q towards the light, normalize(Lⱼ − sⱼ (Q − m)) (`towards_light`, smooth
-    through sⱼ = 0, the distant light), and a shadow edge point X lies on a line from the
-    light tangent to the sphere, ‖(X − Cₖ) × u‖ = R with u = normalize(Lⱼ − sⱼ (X − m))
-    (its edges read about the cone's outline, `shadow_outline`).  Under a hand-held light
-    1.4–2.5 m away, the highlights of four glossy spheres 0.4 m apart disagree with any one
-    direction by 10–16°: the distant fit refuses, and eq. (1)'s centres, 1–8 cm off, gave
-    lights 10° off.
-
-    Parameters
-    ----------
-    stack : (N, H, W) float — linear luminance; centers : (K, 3) camera frame, eq. (1)'s.
-    radius : capture units; K, distortion : the camera.
-
-    Returns
-    -------
-    centers : (K, 3) float — refined (the input when the fit is refused).
-    info : dict — ``photos``, ``highlights``, ``shadow_points``, ``highlight_rms``
-        (normalised), ``shadow_rms_px``, ``moved_px``, and ``refused`` (why, when refused).
-    """
-    from scipy.optimize import least_squares
-
-    from ffls.lights.glossy import highlight_sigma
-
-    K = np.asarray(K, dtype=np.float64)
-    dist = None if distortion is None else np.asarray(distortion, dtype=np.float64)
-    C0 = np.array(centers, dtype=np.float64)
-    k_n = len(C0)
-    info: dict = {}
-    if k_n < 3:
-        return C0, {"refused": "fewer than three spheres fix no floor plane"}
-    focal = 0.5 * (K[0, 0] + K[1, 1])
-    hls = _observed_highlights(stack, C0, radius, K, dist)
-    # Photos where at least two spheres show a highlight well inside their disc.
-    obs = []  # (photo, sphere, ray, sigma_rad)
-    for j, picks in enumerate(hls):
-        row = []
-        for k, h in enumerate(picks):
-            if h is None:
-                continue
-            cv = float(h.normal @ h.view)
-            if cv < min_cos_view:
-                continue
-            r_px = focal * radius / np.linalg.norm(C0[k])
-            ray = pixels_to_rays(np.asarray(h.center_px)[None], K, dist)[0]
-            row.append((j, k, ray, highlight_sigma(HIGHLIGHT_SIGMA_PX, r_px, cv)))
-        if len({k for _, k, _, _ in row}) >= 2:
-            obs.extend(row)
-    photos = sorted({j for j, _, _, _ in obs})
-    if len(photos) < 3:
-        return C0, {"refused": f"highlights on two or more spheres in only {len(photos)} photos"}
-    pj = {j: i for i, j in enumerate(photos)}
-    # Initial lights: the mean reflected direction of each photo's highlights.
-    L0 = []
-    for j in photos:
-        ds = [_reflected(ray[None], C0[k], radius)[0][0] for jj, k, ray, _ in obs if jj == j]
-        L0.append(normalize(np.mean(ds, axis=0)))
-    L0 = np.array(L0)
-    bases = [tangent_basis(v) for v in L0]
-    m0 = C0.mean(axis=0)
-    s_max = 0.5 / max(float(np.max(np.linalg.norm(C0 - m0, axis=1))), 1e-9)
-    n_s = len(photos) if near else 0
-    h_j = np.array([pj[j] for j, _, _, _ in obs])
-    h_k = np.array([k for _, k, _, _ in obs])
-    h_ray = np.array([r for _, _, r, _ in obs])
-    h_sig = np.array([s for _, _, _, s in obs])
-    z0 = np.linalg.norm(C0, axis=1)
-    sight = C0 / z0[:, None]
-    prior_lat = 2.0 * z0 / focal  # 2 px across the line of sight
-    prior_dep = np.full(k_n, radius)
-
-    n_ab = 2 * len(photos)
-
-    def unpack(x):
-        C = x[:3 * k_n].reshape(k_n, 3)
-        ab = x[3 * k_n:3 * k_n + n_ab].reshape(-1, 2)
-        L = normalize(L0 + ab[:, :1] * np.array([b[0] for b in bases])
-                      + ab[:, 1:] * np.array([b[1] for b in bases]))
-        inv = x[3 * k_n + n_ab:] if near else np.zeros(len(photos))
-        return C, L, inv
-
-    def residuals(x, sh_rays, sh_j, sh_k, sh_sig):
-        C, L, inv = unpack(x)
-        res = []
-        for k in range(k_n):
-            sel = h_k == k
-            if sel.any():
-                d, _, Q = _reflected_at(h_ray[sel], C[k], radius)
-                target = towards_light(L[h_j[sel]], inv[h_j[sel]], Q, m0) if near \
-                    else L[h_j[sel]]
-                diff = d - target
-                e1 = np.array([bases[i][0] for i in h_j[sel]])
-                e2 = np.array([bases[i][1] for i in h_j[sel]])
-                res.append(np.einsum("ij,ij->i", diff, e1) / h_sig[sel])
-                res.append(np.einsum("ij,ij->i", diff, e2) / h_sig[sel])
-        if len(sh_rays):
-            n, dd = floor_plane(C, radius)
-            t = dd / (sh_rays @ n)
-            X = sh_rays * t[:, None]
-            u = towards_light(L[sh_j], inv[sh_j], X, m0) if near else L[sh_j]
-            dist_line = np.linalg.norm(np.cross(X - C[sh_k], u), axis=1)
-            res.append((dist_line - radius) / sh_sig)
-        off = C - C0
-        along = np.einsum("ij,ij->i", off, sight)
-        across = off - along[:, None] * sight
-        res.append(np.linalg.norm(across, axis=1) / prior_lat)
-        res.append(along / prior_dep)
-        return np.concatenate(res)
-
-    x = np.concatenate([C0.ravel(), np.zeros(n_ab), np.full(n_s, 0.25 * s_max)])
-    # The robust loss makes a far-off minimum cheap: each round moves a centre by at most two
-    # radii (a light by 0.5 rad) from where the round starts.  (Eq. (1)'s glossy depths can be
-    # 2.3 R off: a box of 2 R about them kept a black sphere 17 mm deep, and the others with it.)
-    step = np.concatenate([np.full(3 * k_n, 2.0 * radius), np.full(n_ab, 0.5)])
-    sh_rays = np.zeros((0, 3))
-    sh_j = sh_k = np.zeros(0, dtype=int)
-    sh_sig = np.zeros(0)
-    # The first rounds read the shadows' edges over a longer reach: eq. (1)'s glossy centres
-    # put a predicted shadow pixels off its edge (stage seen from 20°: centres 2 px and 14 cm
-    # off ended 1–2 cm off with a 3.5 px reach from the start).
-    reaches = [10.0, 6.0] + [3.5] * max(1, rounds)
-    for reach in reaches:
-        C, L, inv = unpack(x)
-        n, dd = floor_plane(C, radius)
-        rays, js, ks, sig = [], [], [], []
-        for j in photos:
-            for k in range(k_n):
-                light, position = L[pj[j]], None
-                if near and inv[pj[j]] > 0:
-                    position = m0 + L[pj[j]] / inv[pj[j]]
-                    light = normalize(position - C[k])
-                pts = shadow_edges(stack[j], C, k, radius, light, n, dd, K, dist, reach,
-                                   position=position)
-                if len(pts) < 8:
-                    continue
-                r = pixels_to_rays(pts, K, dist)
-                cosg = np.abs(r @ n)
-                tt = dd / (r @ n)
-                rays.append(r)
-                js.append(np.full(len(r), pj[j]))
-                ks.append(np.full(len(r), k))
-                # A pixel's footprint on the floor: z/f across, stretched by the grazing view.
-                sig.append(SHADOW_SIGMA_PX * np.abs(tt) / focal / np.maximum(cosg, 0.2))
-        if rays:
-            sh_rays, sh_j, sh_k = np.concatenate(rays), np.concatenate(js), np.concatenate(ks)
-            sh_sig = np.concatenate(sig)
-        lo, hi = x[:len(step)] - step, x[:len(step)] + step
-        if near:  # the inverse distances: anywhere from a distant light to 2 ρ from m
-            lo, hi = np.r_[lo, np.zeros(n_s)], np.r_[hi, np.full(n_s, s_max)]
-        sol = least_squares(residuals, x, args=(sh_rays, sh_j, sh_k, sh_sig), loss="soft_l1",
-                            f_scale=3.0, x_scale="jac", max_nfev=200, bounds=(lo, hi))
-        if not np.all(np.isfinite(sol.x)):
-            return C0, {"refused": "the highlight and shadow fit diverged (non-finite centre)"}
-        x = sol.x
-    C, L, inv = unpack(x)
-    r_all = residuals(x, sh_rays, sh_j, sh_k, sh_sig)
-    n_h = 2 * len(obs)
-    h_rms = float(np.sqrt(np.median(r_all[:n_h] ** 2)))
-    # The residuals come sphere by sphere (both components of each of its highlights).
-    per_sphere, at = [], 0
-    for k in range(k_n):
-        m = 2 * int((h_k == k).sum())
-        per_sphere.append(float(np.sqrt(np.median(r_all[at:at + m] ** 2))) if m else None)
-        at += m
-    s_res = r_all[n_h:n_h + len(sh_rays)]
-    info.update(photos=len(photos), highlights=len(obs), shadow_points=int(len(sh_rays)),
-                highlight_rms=h_rms, highlight_rms_per_sphere=per_sphere,
-                shadow_rms_px=float(np.sqrt(np.median(s_res ** 2)) * SHADOW_SIGMA_PX)
-                if len(s_res) else None,
-                moved_px=[_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)])
-    if near:
-        # Each photo's light distance from the centres' mean (None: fitted as distant).
-        info["model"] = "near"
-        info["light_distances"] = [None if q <= 1e-9 else float(np.linalg.norm(
-            L[i] / q + m0 - C.mean(axis=0))) for i, q in enumerate(inv)]
-    if len(sh_rays) < 20 * k_n:
-        info["refused"] = f"too few shadow edge points ({len(sh_rays)}) to pin the centres"
-        return C0, info
-    if h_rms > 4.0:
-        # The highlights do not agree on one light per photo (near lights, for the distant fit?).
-        info["refused"] = (f"the highlights do not agree on one {'near' if near else 'distant'}"
-                           f" light per photo (median residual {h_rms:.1f} standard errors)")
-        return C0, info
-    return C, info
-
-
 def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K: NDArray,
                       distortion: NDArray | None, highlights: NDArray | None = None,
                       iterations: int = 2, maximum: NDArray | None = None):
@@ -878,18 +463,6 @@ def glossy_silhouette(logmax: NDArray, circle: Sequence[float], radius: float, K
     inliers = np.abs(res) < max(1.0, 3.0 * 1.4826 * np.median(np.abs(res)))
     return Sphere(center, float(radius), (u, v, r), float(np.sqrt(np.mean(res[inliers] ** 2))),
                   int(inliers.sum()))
-
-
-def jsonable(info: dict) -> dict:
-    """`refine_glossy_centres`' info with non-finite floats as None (for the JSON caches)."""
-    out = {}
-    for key, v in info.items():
-        if isinstance(v, float) and not np.isfinite(v):
-            v = None
-        elif isinstance(v, list):
-            v = [None if isinstance(q, float) and not np.isfinite(q) else q for q in v]
-        out[key] = v
-    return out
 
 
 def stack_photos(paths: Sequence, load, max_photos: int = 48, max_pixels: int = 2_000_000

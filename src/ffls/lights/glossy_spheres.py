@@ -3,7 +3,8 @@
 A glossy sphere's outline is a weak, ragged measure of its centre (`ffls.lights.glossy_detect`:
 a chrome rim mirrors what lies behind it, a black one's Fresnel rim blends into the floor), so
 both ways start from eq. (1) on the log-maximum image (`glossy_silhouette`) and end with the
-centres fitted to the photos' highlights and the spheres' shadows (`refine_glossy_centres`):
+centres fitted to the photos' highlights and the spheres' shadows
+(`ffls.lights.glossy_fit.refine_glossy_centres`):
 
 - **without hints** (`detect_glossy_spheres`): candidates by their highlights, judged by their
   size, by their own highlights' residual and by the plane of their centres as matte ones are
@@ -78,11 +79,8 @@ def detect_glossy_spheres(
     CaptureError
         No glossy sphere found or none could be fitted.
     """
-    from ffls.lights.glossy_detect import (
-        glossy_candidates,
-        glossy_silhouette,
-        refine_glossy_centres,
-    )
+    from ffls.lights.glossy_detect import glossy_candidates, glossy_silhouette
+    from ffls.lights.glossy_fit import refine_glossy_centres
 
     K = np.asarray(K, dtype=np.float64)
     dist = np.zeros(5) if distortion is None else np.asarray(distortion, dtype=np.float64)
@@ -203,7 +201,7 @@ def _take_refined(record: dict, center: ArrayLike, silhouette: Sphere, info: dic
                   radius: float, K: NDArray, dist: NDArray) -> None:
     """A candidate's record at the centre the highlights and shadows put it (camera frame),
     its outline there, its silhouette's edge figures kept, and the fit's figures."""
-    from ffls.lights.glossy_detect import jsonable
+    from ffls.lights.glossy_fit import jsonable
     from ffls.lights.silhouette import outline_circle
 
     c = np.asarray(center, dtype=np.float64)
@@ -288,7 +286,7 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
     sphere took the capture with it (the rest's fit refused, 6.4 standard errors).  Without
     the ball, the four fit at 0.09 standard errors.  One fit a candidate, so only when one is
     off the plane after a joint fit of five or more."""
-    from ffls.lights.glossy_detect import refine_glossy_centres
+    from ffls.lights.glossy_fit import refine_glossy_centres
 
     best = None
     for i, r in enumerate(fitted):
@@ -357,12 +355,8 @@ def fit_hinted_spheres(
     CaptureError
         A hinted circle gives no fit.
     """
-    from ffls.lights.glossy_detect import (
-        glossy_silhouette,
-        highlight_peaks,
-        log_max_image,
-        refine_glossy_centres,
-    )
+    from ffls.lights.glossy_detect import glossy_silhouette, highlight_peaks, log_max_image
+    from ffls.lights.glossy_fit import refine_glossy_centres
 
     stack = np.asarray(stack)
     K = np.asarray(K, dtype=np.float64)

@@ -90,3 +90,66 @@ def levenberg_marquardt(
         if small_gain or small_step:
             break
     return x, r, J
+
+
+def grouped_jacobian(
+    fun: Callable[[FloatArray], FloatArray], x: FloatArray, lower: FloatArray,
+    upper: FloatArray, column_owner: NDArray[np.intp], row_owner: NDArray[np.intp],
+) -> FloatArray:
+    """Forward-difference Jacobian (m, n) of `fun` at `x`, columns that touch disjoint rows
+    differenced together (Curtis, Powell & Reid, *On the estimation of sparse Jacobian
+    matrices*, 1974).
+
+    A fit of many photos at once has unknowns of its own per photo (a light) beside unknowns
+    every photo shares (the spheres' centres): photo j's light moves photo j's residuals only.
+    So the first unknown of every photo's light is stepped at once, then the second, and so
+    on: a Jacobian costs 1 + (shared unknowns) + (unknowns a photo) evaluations instead of
+    1 + (all unknowns) — 16 instead of 85 for four spheres and 24 near lights
+    (`ffls.lights.glossy_fit.fit_glossy_centres`).  Same steps as `scipy.optimize`'s 2-point
+    scheme: √ε max(1, |x|), turned back where it would leave the bounds.
+
+    Parameters
+    ----------
+    fun : residuals (m,) of x (n,); lower, upper : (n,) the bounds.
+    column_owner : (n,) int — −1 for an unknown every row may depend on, else the block
+        (photo) it belongs to.
+    row_owner : (m,) int — the block whose own unknowns a residual depends on (−1: none).
+
+    Returns
+    -------
+    (m, n) float — dense; zero where a row's block is not the column's.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    f0 = np.asarray(fun(x), dtype=np.float64)
+    h = np.sqrt(np.finfo(np.float64).eps) * np.where(x >= 0, 1.0, -1.0) * np.maximum(1.0,
+                                                                                    np.abs(x))
+    out = (x + h > upper) | (x + h < lower)
+    h[out] = -h[out]
+    J = np.zeros((len(f0), len(x)))
+    owner = np.asarray(column_owner, dtype=np.intp)
+    rows_owner = np.asarray(row_owner, dtype=np.intp)
+    for c in np.flatnonzero(owner < 0):
+        xp = x.copy()
+        xp[c] += h[c]
+        J[:, c] = (fun(xp) - f0) / h[c]
+    blocked = np.flatnonzero(owner >= 0)
+    if not len(blocked):
+        return J
+    # Each blocked column's rank among its block's columns: one evaluation per rank.
+    slot = np.zeros(len(blocked), dtype=np.intp)
+    seen: dict[int, int] = {}
+    for i, c in enumerate(blocked):
+        slot[i] = seen.get(int(owner[c]), 0)
+        seen[int(owner[c])] = slot[i] + 1
+    rows = np.flatnonzero(rows_owner >= 0)
+    for s in range(int(slot.max()) + 1):
+        cols = blocked[slot == s]
+        xp = x.copy()
+        xp[cols] += h[cols]
+        df = fun(xp) - f0
+        col_of = np.full(int(owner.max()) + 1, -1, dtype=np.intp)
+        col_of[owner[cols]] = cols
+        c_r = col_of[rows_owner[rows]]
+        hit = c_r >= 0
+        J[rows[hit], c_r[hit]] = df[rows[hit]] / h[c_r[hit]]
+    return J

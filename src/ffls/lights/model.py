@@ -38,14 +38,14 @@ through `ffls.imaging.linear.load_radiance` and keep caches.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import angle_between_deg, normalize
+from ffls.conventions import angle_between_deg, normalize, pixels_to_rays
 from ffls.display import luminance
 from ffls.lights.bounce import BounceShapes, neighbour_light_shapes
 from ffls.lights.footprint import footprint_from_name
@@ -294,6 +294,7 @@ def estimate_light(
     params: LightsParams = LightsParams(),
     image: str = "",
     at_pixels: tuple[Sequence[NDArray], Sequence[NDArray]] | None = None,
+    read_luminance: Callable[[Sequence[Sequence[float]]], NDArray] | None = None,
 ) -> LightEntry:
     """The light of one photo from its linear radiance (no file access).
 
@@ -306,6 +307,10 @@ def estimate_light(
         None): per sphere, the linear luminance (Mₖ,) and clipping (Mₖ,) at ``pixels[k]``'s
         pixels, as read from the photo (`ffls.lights.driver.estimate_photo_light`: no
         full-size image is made).  Matte spheres only.
+    read_luminance : callable, optional — given windows (r0, r1, c0, c1), the photo's linear
+        luminance (H, W) with them read (`ffls.imaging.windows.RadianceWindows`): the glossy
+        spheres' shadows on the floor lie outside a windowed `radiance`.  Default: the
+        luminance of `radiance` as given.
 
     Returns
     -------
@@ -341,7 +346,11 @@ def estimate_light(
             for k, (v, s, sp, sph) in enumerate(zip(values, sats, pixels, spheres.spheres,
                                                     strict=True))]
     if "glossy" in kinds:
-        fits = _glossy_fits(np.nan_to_num(luminance(rad)), sat, spheres, fits, kinds, params)
+        lum_full = np.nan_to_num(luminance(rad))
+        fits = _glossy_fits(lum_full, sat, spheres, fits, kinds, params)
+        if read_luminance is None:
+            def read_luminance(windows: Sequence[Sequence[float]]) -> NDArray:
+                return lum_full
     centers = np.array([s.center for s in spheres.spheres])
     radii = np.array([s.radius for s in spheres.spheres])
     # Where each sphere's ray towards the light starts: a glossy sphere's highlight point.
@@ -401,8 +410,13 @@ def estimate_light(
                          f"{problems}", per_sphere=_per_sphere(fits, stage, disagreement),
                          saturated=total_sat)
     if any_glossy:
-        return _glossy_entry(image, stage, fits, idx, origins, centers, params, disagreement,
-                             total_sat, values, sats, pixels, up, kappa, radii)
+        entry = _glossy_entry(image, stage, fits, idx, origins, centers, params, disagreement,
+                              total_sat, values, sats, pixels, up, kappa, radii)
+        if (params.glossy_shadows and all(fits[i].kind == "glossy" for i in idx)
+                and K >= 3 and np.allclose(radii, radii[0])):
+            entry = _with_shadow_light(entry, stage, fits, idx, origins, spheres, params,
+                                       read_luminance)
+        return entry
     D = np.array([fits[i].direction for i in idx])
     wts = np.array([fits[i].lit_pixels for i in idx], dtype=np.float64)
     X = triangulate(centers[idx], D, wts) if params.near and len(idx) >= 2 else None
@@ -604,6 +618,55 @@ def _glossy_entry(image: str, stage, fits: list[SphereFit], idx: list[int], orig
         entry.per_sphere[i]["disagreement_deg"] = float(angle_between_deg(fits[i].direction,
                                                                           seen))
     entry.extra["spheres_used"] = len(idx)
+    return entry
+
+
+def _with_shadow_light(entry: LightEntry, stage, fits: Sequence[SphereFit], idx: Sequence[int],
+                       origins: FloatArray, spheres: SpheresResult, params: LightsParams,
+                       read_luminance: Callable[[Sequence[Sequence[float]]], NDArray]
+                       ) -> LightEntry:
+    """The glossy-only photo's light refitted to its highlights *and* its spheres' shadows
+    (`ffls.lights.glossy_fit.fit_photo_light`), the centres held; the entry's ``shadow_fit``
+    says what the shadows gave, and why not when the highlights' light stands."""
+    from ffls.lights.glossy_fit import fit_photo_light
+
+    centers = np.array([s.center for s in spheres.spheres])
+    O = stage.origin_camera
+    d0 = np.asarray(entry.direction_camera, dtype=np.float64)
+    p0 = None if entry.position_camera is None else np.asarray(entry.position_camera,
+                                                                dtype=np.float64)
+    rays = pixels_to_rays(np.array([fits[i].highlight_px for i in idx], dtype=np.float64),
+                          spheres.K, spheres.distortion)
+    # The errors the capture's centres' fit measured, when it did (`glossy_highlight_px`).
+    scale = (1.0 if params.glossy_highlight_px is None
+             else params.glossy_highlight_px / params.glossy_center_px)
+    highlights = [(i, r, scale * float(fits[i].direction_se))
+                  for i, r in zip(idx, rays, strict=True)]
+    got = fit_photo_light(read_luminance, centers, float(spheres.spheres[0].radius), spheres.K,
+                          spheres.distortion, highlights, d0, p0,
+                          near=params.near and params.near_known,
+                          shadow_sigma_px=params.glossy_shadow_px)
+    if got.position is not None and not params.near:
+        got.refused = got.refused or "a near light, but the fits take every light as distant"
+    if got.position is not None and (np.linalg.norm(got.position - O) > params.far_factor
+                                     * float(np.max(np.linalg.norm(centers - O, axis=1)))):
+        got.position = None  # as `_glossy_entry`: too far for its position to mean anything
+    d = got.direction if got.position is None else normalize(got.position - O)
+    record = {"used": got.refused is None, "shadow_points": got.shadow_points,
+              "highlight_rms": got.highlight_rms, "shadow_rms_px": got.shadow_rms_px,
+              "moved_deg": float(angle_between_deg(d, d0)), "refused": got.refused}
+    entry.extra["shadow_fit"] = record
+    if got.refused is not None:
+        return entry
+    entry.direction_camera, entry.position_camera = d, got.position
+    entry.direction = normalize(stage.directions_to_stage(d))
+    entry.extra["model"] = "distant" if got.position is None else "near"
+    entry.extra["distance"] = (None if got.position is None
+                               else float(np.linalg.norm(got.position - O)))
+    for i in idx:
+        seen = d if got.position is None else normalize(got.position - origins[i])
+        entry.per_sphere[i]["disagreement_deg"] = float(angle_between_deg(fits[i].direction,
+                                                                          seen))
     return entry
 
 

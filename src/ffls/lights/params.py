@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 # 7: a sphere that fits clearly worse than the others weighs less in the joint fit;
 # 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected;
 # 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels
-LIGHTS_VERSION = 9
+LIGHTS_VERSION = 10
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class LightsParams:
     far_factor : float — a light farther than this many times the spheres' distance from the
         scene centre is distant too (its position would mean nothing).
     near_known : bool — the capture's lights are known to be near (the glossy centres' fit
-        measured their distances, `ffls.lights.glossy_detect.fit_glossy_centres`): glossy
+        measured their distances, `ffls.lights.glossy_fit.fit_glossy_centres`): glossy
         rays that meet in front of the spheres, within `far_factor`, meet at the photo's light
         without the test of their parallax (`ffls.lights.driver.capture_light_model`).
     emitter : str — a near light's emission: ``"lambertian"`` (a panel or diffuser aimed at the
@@ -116,6 +116,14 @@ class LightsParams:
         12 MP, stops 6 and 8).
     glossy_center_px : float — the standard error (pixels) of a glossy sphere's highlight
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
+    glossy_shadows : bool — with three or more spheres all glossy, refine each photo's light
+        with its spheres' shadows on the floor as well as its highlights
+        (`ffls.lights.glossy_fit.fit_photo_light`; the entry's ``shadow_fit``).
+    glossy_highlight_px, glossy_shadow_px : float or None — the standard errors (pixels) of
+        a highlight's centre and of a shadow's edge point as the capture's glossy centres'
+        fit measured them (its median residuals, `ffls.lights.driver.capture_light_model`),
+        which weigh the two against each other in `fit_photo_light`; None: the stated ones
+        (`ffls.lights.glossy_fit.HIGHLIGHT_SIGMA_PX`, ``SHADOW_SIGMA_PX``).
     cell_samples : int — each of those thinned pixels is read as the mean of this many
         squared image samples over its lattice cell (1: the pixel alone), so that the fits
         see most of the photo's information at the cost of `one_ray_pixels` rays
@@ -182,6 +190,9 @@ class LightsParams:
     min_lit_cos: float | None = None
     highlight_cone_deg: float = 0.0
     glossy_center_px: float = 0.25
+    glossy_shadows: bool = True
+    glossy_highlight_px: float | None = None
+    glossy_shadow_px: float | None = None
     one_ray_pixels: int = 1000
     cell_samples: int = 5
     calibration_max_rms: float = 0.02
