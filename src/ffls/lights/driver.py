@@ -660,6 +660,7 @@ def _measured_glossy_errors(spheres: SpheresResult, params: LightsParams) -> Lig
     (`ffls.lights.glossy_fit.fit_photo_light`) the shadows outweighed the highlights, and an
     area light's soft shadow edges pulled the light 0.2–0.3° up."""
     from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX
+    from ffls.lights.robust import MEDIAN_ABS
 
     for record in spheres.candidates:
         info = record.get("glossy_refinement") or {}
@@ -671,10 +672,6 @@ def _measured_glossy_errors(spheres: SpheresResult, params: LightsParams) -> Lig
         return replace(params, glossy_highlight_px=float(HIGHLIGHT_SIGMA_PX * h / MEDIAN_ABS),
                        glossy_shadow_px=float(s / MEDIAN_ABS))
     return params
-
-
-# The median of |x| for a standard normal x: a median residual in standard deviations.
-MEDIAN_ABS = 0.6745
 
 
 # How many photos (evenly spread) are read both in colour and by their luma to decide whether

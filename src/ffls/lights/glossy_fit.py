@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from ffls.conventions import normalize, pixels_to_rays, tangent_basis
 from ffls.lights.glossy import reflect_camera_rays
 from ffls.lights.lsq import grouped_jacobian
+from ffls.lights.robust import MEDIAN_ABS
 from ffls.lights.shadows import floor_plane, shadow_edges
 
 FloatArray = NDArray[np.float64]
@@ -475,6 +476,7 @@ def fit_photo_light(
     lo = np.array([-0.5, -0.5, 0.0] if near else [-0.5, -0.5])
     hi = np.array([0.5, 0.5, s_max] if near else [0.5, 0.5])
     sh_rays, sh_k, sh_sig = np.zeros((0, 3)), np.zeros(0, dtype=int), np.zeros(0)
+    scale = 1.0
     for reach in PHOTO_REACHES_PX:
         L, s = light(x)
         P = m + L / s if s > 1e-12 else None
@@ -499,12 +501,20 @@ def fit_photo_light(
             sh_rays, sh_k, sh_sig = np.zeros((0, 3)), np.zeros(0, dtype=int), np.zeros(0)
         if len(sh_rays) < MIN_PHOTO_SHADOW_POINTS:
             break
-        sol = least_squares(residuals, x, args=(sh_rays, sh_k, sh_sig), loss="soft_l1",
-                            f_scale=3.0, x_scale="jac", max_nfev=100,
-                            bounds=(lo, np.maximum(hi, lo + 1e-12)))
-        if not np.all(np.isfinite(sol.x)):
-            break
-        x = np.clip(sol.x, lo, hi)
+        for _ in range(2):
+            # The photo's own shadow scatter, when above the capture's, sets its shadows'
+            # error (soft or dim edges: feasible weighted least squares, as
+            # `ffls.lights.robust.sphere_weights` does for a matte sphere in a photo).
+            sol = least_squares(residuals, x, args=(sh_rays, sh_k, sh_sig * scale),
+                                loss="soft_l1", f_scale=3.0, x_scale="jac", max_nfev=100,
+                                bounds=(lo, np.maximum(hi, lo + 1e-12)))
+            if not np.all(np.isfinite(sol.x)):
+                break
+            x = np.clip(sol.x, lo, hi)
+            s_res = residuals(x, sh_rays, sh_k, sh_sig)[2 * len(h_k):]
+            was, scale = scale, max(1.0, float(np.sqrt(np.median(s_res ** 2))) / MEDIAN_ABS)
+            if scale <= 1.01 * was:
+                break
     L, s = light(x)
     r_all = residuals(x, sh_rays, sh_k, sh_sig)
     n_h = 2 * len(h_k)

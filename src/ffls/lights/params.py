@@ -118,7 +118,10 @@ class LightsParams:
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
     glossy_shadows : bool — with three or more spheres all glossy, refine each photo's light
         with its spheres' shadows on the floor as well as its highlights
-        (`ffls.lights.glossy_fit.fit_photo_light`; the entry's ``shadow_fit``).
+        (`ffls.lights.glossy_fit.fit_photo_light`; the entry's ``shadow_fit``).  Off by
+        default: on the generalisation grid it fixes a hand-held lamp 14° above the floor
+        (0.99° → 0.15°) but moves a 10 cm light at 2 m, 12° above the floor, 0.6–0.7° away
+        from where its highlights put it within 0.3° (`docs/benchmarks.md`, stop 18).
     glossy_highlight_px, glossy_shadow_px : float or None — the standard errors (pixels) of
         a highlight's centre and of a shadow's edge point as the capture's glossy centres'
         fit measured them (its median residuals, `ffls.lights.driver.capture_light_model`),
@@ -190,7 +193,7 @@ class LightsParams:
     min_lit_cos: float | None = None
     highlight_cone_deg: float = 0.0
     glossy_center_px: float = 0.25
-    glossy_shadows: bool = True
+    glossy_shadows: bool = False
     glossy_highlight_px: float | None = None
     glossy_shadow_px: float | None = None
     one_ray_pixels: int = 1000

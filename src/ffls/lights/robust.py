@@ -20,6 +20,10 @@ from ffls.lights.spheres import SpheresResult
 
 FloatArray = NDArray[np.float64]
 
+# The median of |x| for a standard normal x: a median residual over this is in standard
+# deviations (`ffls.lights.driver.capture_light_model`).
+MEDIAN_ABS = 0.6745
+
 
 def direction_se(J: FloatArray, r: FloatArray, w: FloatArray, g: FloatArray) -> float:
     """Angular standard error (radians) of g/|g| from the weighted fit's covariance
