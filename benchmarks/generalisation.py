@@ -5,8 +5,9 @@ another camera elevation or lens, 1–6 spheres of another size, some in front o
 glossy spheres, decoys — round parts of the object the size of a sphere —, a grey floor, room
 light, 8-bit JPEG) and runs the real pipeline on the photos alone: ``ffls lights CAPTURE`` as a
 user would (no circle hints, no sphere count; ``ffls.toml`` holds what ``ffls synth`` writes: the
-true intrinsics, the spheres' radius and albedo).  It then compares ``lights.json`` with
-``truth.json``:
+true intrinsics, the spheres' radius and albedo — but for the mixed row, whose ``[spheres] kinds``
+needs circle hints: those are written as a user clicks them, `write_hints`).  It then compares
+``lights.json`` with ``truth.json``:
 
 * **max / median** — angle between the estimated and the true ``direction_camera`` (camera
   frame, so independent of the estimated stage frame) over the accepted photos, degrees;

@@ -97,3 +97,35 @@ def test_a_mixed_sets_glossy_centres_follow_the_matte_spheres_lights(tmp_path):
     errs = [angle_between_deg(e.direction_camera, t["direction_camera"])
             for e, t in zip(data.entries, truth["lights"], strict=True)]
     assert max(errs) < 0.5
+
+
+@pytest.mark.slow
+def test_a_hint_a_few_pixels_off_is_refitted_to_the_outline(tmp_path):
+    # The grid's mixed stage, 24 photos, seed 1: the front matte sphere's hint (as
+    # `benchmarks/generalisation.py` writes a user's click: 1.2 px and 1.5 px off, the radius
+    # 0.9 px over) puts its far side's edge at the reach of the profiles across the hint,
+    # and eq. (1) found too few edge points there ("no clean silhouette at the hinted
+    # circle": `ffls lights` stopped), though the outline is clean.  Re-fitted to the outline
+    # first, the sphere is found within 2 mm.
+    from ffls.display import luminance
+    from ffls.imaging.linear import load_radiance
+    from ffls.lights.spheres import fit_hinted_sphere, fit_sphere
+
+    out = tmp_path / "capture"
+    render_capture(out, SynthConfig(light="directional", layout="fibonacci", count=24,
+                                    distance=2.0, lamp="even", width=400, height=300, spp=32,
+                                    seed=1, floor_albedo=0.04, threads=2,
+                                    stage=make_stage(finishes=("chrome", "matte", "black",
+                                                               "matte"))))
+    truth = read_truth(out)
+    K = np.asarray(truth["K"])
+    maximum = np.max([luminance(load_radiance(out / t["image"]).radiance)
+                      for t in truth["lights"]], axis=0).astype(np.float64)
+    true = np.asarray(truth["spheres"][3]["center_camera"])
+    hint = [344.3, 235.6, 36.4]  # the grid's, against the outline (345.53, 237.12, 35.46)
+    assert np.allclose(outline_circle(true, truth["sphere_radius"], K, None),
+                       (345.53, 237.12, 35.46), atol=0.01)
+    with pytest.raises(ValueError):
+        fit_sphere(maximum, hint, truth["sphere_radius"], K)
+    got = fit_hinted_sphere(maximum, hint, truth["sphere_radius"], K)
+    assert np.linalg.norm(got.center - true) < 0.002

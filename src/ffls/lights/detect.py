@@ -74,6 +74,7 @@ from ffls.lights.percentile import (  # noqa: F401
 from ffls.lights.spheres import (
     SPHERES_VERSION,
     SpheresResult,
+    fit_hinted_sphere,
     fit_sphere,
 )
 from ffls.progress import ProgressCallback
@@ -139,7 +140,7 @@ def detect_spheres(
         if reason is not None:
             continue
         try:
-            sph = fit_sphere(img, c, radius, K, dist)
+            sph = (fit_hinted_sphere if hints else fit_sphere)(img, c, radius, K, dist)
         except ValueError:
             if hints:
                 raise CaptureError(f"no clean silhouette at the hinted circle {list(c)}") from None

@@ -39,7 +39,12 @@ from ffls.lights.evidence import (
     plane_screen,
     worst_off_plane,
 )
-from ffls.lights.spheres import Sphere, SpheresResult, fit_sphere, plane_defined
+from ffls.lights.spheres import (
+    Sphere,
+    SpheresResult,
+    fit_hinted_sphere,
+    plane_defined,
+)
 from ffls.progress import ProgressCallback
 
 
@@ -373,7 +378,7 @@ def fit_hinted_spheres(
         cands.append(rec)
         try:
             sph = (glossy_silhouette(logmax, circle, radius, K, dist, peaks, maximum=maximum)
-                   if kind == "glossy" else fit_sphere(maximum, circle, radius, K, dist))
+                   if kind == "glossy" else fit_hinted_sphere(maximum, circle, radius, K, dist))
         except ValueError:
             raise CaptureError(f"no clean silhouette at the hinted circle {list(c)}") from None
         if not np.all(np.isfinite(sph.center)):

@@ -448,6 +448,32 @@ def fit_sphere(
                   excluded=occluded_pixels(image, center, radius, K, distortion))
 
 
+def fit_hinted_sphere(
+    image: NDArray, circle: Sequence[float], radius: float, K: ArrayLike,
+    distortion: ArrayLike | None = None,
+) -> Sphere:
+    """`fit_sphere` at a user's circle hint, which may be a few pixels off: when the edges are
+    too few across the hint itself, the circle is first re-fitted to the outline
+    (`ffls.lights.silhouette.refine_circle`, as a detected circle is).
+
+    A hint 2.4 px off a 35 px sphere's outline puts the far side's edge at the reach of the
+    profiles, where their levels are fitted: "too few silhouette edge points" (the grid's
+    mixed row, 24 photos, seed 1), though the outline is clean.
+
+    Raises
+    ------
+    ValueError
+        Too few edge points even about the re-fitted circle (or none found).
+    """
+    try:
+        return fit_sphere(image, circle, radius, K, distortion)
+    except ValueError:
+        refined = refine_circle(image, circle)
+        if refined is None:
+            raise
+        return fit_sphere(image, refined, radius, K, distortion)
+
+
 def plane_defined(centers: ArrayLike) -> bool:
     """Whether sphere centres fix a plane (three or more, not in a line)."""
     c = np.atleast_2d(np.asarray(centers, dtype=np.float64))
