@@ -452,26 +452,31 @@ def fit_hinted_sphere(
     image: NDArray, circle: Sequence[float], radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None,
 ) -> Sphere:
-    """`fit_sphere` at a user's circle hint, which may be a few pixels off: when the edges are
-    too few across the hint itself, the circle is first re-fitted to the outline
-    (`ffls.lights.silhouette.refine_circle`, as a detected circle is).
+    """`fit_sphere` at a user's circle hint, which may be a few pixels off: fitted both from
+    the hint and from the hint re-fitted to the outline (`ffls.lights.silhouette.
+    refine_circle`, as a detected circle is), the fit that found the more edge points kept.
 
-    A hint 2.4 px off a 35 px sphere's outline puts the far side's edge at the reach of the
-    profiles, where their levels are fitted: "too few silhouette edge points" (the grid's
-    mixed row, 24 photos, seed 1), though the outline is clean.
+    A hint 1.2 and 1.5 px off a 35 px sphere's outline, 0.9 px wide, puts the far side's edge
+    at the reach of the profiles, where their levels are fitted: "too few silhouette edge
+    points" (the grid's mixed row, 24 photos, seed 1), though the outline is clean; another
+    sphere of the same capture was fitted from its hint on 15 edge points and put 33 cm off.
 
     Raises
     ------
     ValueError
-        Too few edge points even about the re-fitted circle (or none found).
+        Too few edge points about the hint and about the re-fitted circle.
     """
-    try:
-        return fit_sphere(image, circle, radius, K, distortion)
-    except ValueError:
-        refined = refine_circle(image, circle)
-        if refined is None:
-            raise
-        return fit_sphere(image, refined, radius, K, distortion)
+    fits = []
+    for start in (circle, refine_circle(image, circle)):
+        if start is None:
+            continue
+        try:
+            fits.append(fit_sphere(image, start, radius, K, distortion))
+        except ValueError:
+            continue
+    if not fits:
+        raise ValueError("too few silhouette edge points about the hint and its refit")
+    return max(fits, key=lambda sph: sph.edge_points)
 
 
 def plane_defined(centers: ArrayLike) -> bool:
