@@ -105,8 +105,9 @@ def test_a_hint_a_few_pixels_off_is_refitted_to_the_outline(tmp_path):
     # `benchmarks/generalisation.py` writes a user's click: 1.2 px and 1.5 px off, the radius
     # 0.9 px over) puts its far side's edge at the reach of the profiles across the hint,
     # and eq. (1) found too few edge points there ("no clean silhouette at the hinted
-    # circle": `ffls lights` stopped), though the outline is clean.  Re-fitted to the outline
-    # first, the sphere is found within 2 mm.
+    # circle": `ffls lights` stopped), though the outline is clean.  Fitted from the hint
+    # re-fitted to the outline too (`fit_hinted_sphere` keeps the fit with more edges), the
+    # sphere is found within 2 mm.
     from ffls.display import luminance
     from ffls.imaging.linear import load_radiance
     from ffls.lights.spheres import fit_hinted_sphere, fit_sphere

@@ -560,7 +560,9 @@ def fit_glossy_centre_to_lights(
     Each round reads the highlight nearest the known light on the sphere where it now stands
     (`ffls.lights.glossy.highlight_candidates`), then fits the centre (robust least squares, the
     residual of a highlight its reflection against the light in units of its standard error,
-    a weak prior of 2 px across the line of sight and R along it about `center`).
+    a weak prior of 2 px across the line of sight and R along it about where the round
+    starts: about eq. (1)'s centre throughout, the prior held the depth, which the highlights
+    fix weakly, millimetres towards that start).
 
     Parameters
     ----------
@@ -619,13 +621,15 @@ def fit_glossy_centre_to_lights(
         J_ = np.array(js)
         S_ = np.array(sig)
 
-        def residuals(c, R_=R_, J_=J_, S_=S_):
+        start = C.copy()
+
+        def residuals(c, R_=R_, J_=J_, S_=S_, start=start):
             d, _, Q = reflect_camera_rays(R_, c, radius)
             target = np.array([light_at(j, q) for j, q in zip(J_, Q, strict=True)])
             diff = d - target
             e1 = normalize(np.cross(target, sight))
             e2 = np.cross(target, e1)
-            off = c - C0
+            off = c - start
             along = float(off @ sight)
             across = np.linalg.norm(off - along * sight)
             return np.r_[np.einsum("ij,ij->i", diff, e1) / S_,
