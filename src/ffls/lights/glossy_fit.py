@@ -332,8 +332,6 @@ def fit_glossy_centres(
                 shadow_rms_px=float(np.sqrt(np.median(s_res ** 2)) * SHADOW_SIGMA_PX)
                 if len(s_res) else None,
                 moved_px=[_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)])
-    info["_photo_lights"] = {j: (L[pj[j]], None if inv[pj[j]] <= 1e-9
-                                 else m0 + L[pj[j]] / inv[pj[j]]) for j in photos}
     if near:
         # Each photo's light distance from the centres' mean (None: fitted as distant).
         info["model"] = "near"
@@ -354,8 +352,6 @@ def jsonable(info: dict) -> dict:
     """`refine_glossy_centres`' info with non-finite floats as None (for the JSON caches)."""
     out = {}
     for key, v in info.items():
-        if key.startswith("_"):
-            continue
         if isinstance(v, float) and not np.isfinite(v):
             v = None
         elif isinstance(v, list):
