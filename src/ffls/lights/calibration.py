@@ -272,11 +272,7 @@ def calibrate_spheres(
         up = current.stage.axes_camera[2]
         entries = []
         for rad, sat in photos:
-            try:
-                entries.append(estimate_light(rad, sat, current, pixels, params))
-            except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
-                # A diverging fit rejects that photo here as it does in `ffls lights`.
-                entries.append(_rejected("", f"light estimation failed ({exc})"))
+            entries.append(_estimate_or_reject(rad, sat, current, pixels, params))
             step += 1
             if progress:
                 progress(step, steps)
@@ -458,7 +454,7 @@ def calibrate_spheres(
 
 
 def _estimate_or_reject(rad, sat, spheres: SpheresResult, pixels, params: LightsParams):
-    """`estimate_light`, a diverging fit a rejected entry (as in `ffls lights`)."""
+    """`estimate_light`; a diverging fit rejects that photo here as it does in `ffls lights`."""
     try:
         return estimate_light(rad, sat, spheres, pixels, params)
     except (ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:

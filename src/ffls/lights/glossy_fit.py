@@ -123,6 +123,15 @@ def _fit_and_again(stack: NDArray, C0: FloatArray, radius: float, K: ArrayLike,
     return C, info
 
 
+def floor_sigma(rays: FloatArray, n: FloatArray, d: float, focal: float, sigma_px: float
+                ) -> FloatArray:
+    """(M,) the standard error on the floor n·X = d (capture units) of shadow edge points seen
+    along camera `rays` (M, 3) with `sigma_px` in the image: a pixel's footprint there, z/f
+    across, stretched by the grazing view (at most 5×)."""
+    cos_g = np.abs(rays @ n)
+    return sigma_px * np.abs(d / (rays @ n)) / focal / np.maximum(cos_g, 0.2)
+
+
 def _moved_px(c: FloatArray, c0: FloatArray, focal: float) -> float:
     """How far a centre moved from c0 across the line of sight, in pixels."""
     return float(focal * np.linalg.norm(np.cross(c - c0, c0 / np.linalg.norm(c0)))
@@ -289,13 +298,10 @@ def fit_glossy_centres(
                 if len(pts) < 8:
                     continue
                 r = pixels_to_rays(pts, K, dist)
-                cosg = np.abs(r @ n)
-                tt = dd / (r @ n)
                 rays.append(r)
                 js.append(np.full(len(r), pj[j]))
                 ks.append(np.full(len(r), k))
-                # A pixel's footprint on the floor: z/f across, stretched by the grazing view.
-                sig.append(SHADOW_SIGMA_PX * np.abs(tt) / focal / np.maximum(cosg, 0.2))
+                sig.append(floor_sigma(r, n, dd, focal, SHADOW_SIGMA_PX))
         if rays:
             sh_rays, sh_j, sh_k = np.concatenate(rays), np.concatenate(js), np.concatenate(ks)
             sh_sig = np.concatenate(sig)
@@ -489,8 +495,7 @@ def fit_photo_light(
             r = pixels_to_rays(pts, K, dist)
             rays.append(r)
             ks.append(np.full(len(r), k))
-            sig.append(sigma_px * np.abs(dd / (r @ n)) / focal
-                       / np.maximum(np.abs(r @ n), 0.2))
+            sig.append(floor_sigma(r, n, dd, focal, sigma_px))
         if rays:
             sh_rays, sh_k, sh_sig = np.concatenate(rays), np.concatenate(ks), np.concatenate(sig)
         else:
