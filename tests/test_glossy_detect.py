@@ -15,6 +15,7 @@ from ffls.lights.driver import estimate_capture_lights
 from ffls.lights.glossy import glossy_pixels, highlight_candidates, highlight_sigma
 from ffls.lights.glossy_detect import choose_by_reflection, reflected_at_peaks
 from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX, fit_photo_light, refine_glossy_centres
+from ffls.lights.glossy_spheres import _found_about_its_outline
 from ffls.lights.silhouette import outline_circle
 from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
@@ -158,6 +159,33 @@ def test_a_chrome_spheres_inner_ring_loses_to_its_outline_by_the_reflections():
     assert max(err_out) < 0.5 and np.median(err_ring) > 5.0
     # Two spheres that disagree do not say which is wrong: nothing is changed.
     assert choose_by_reflection(groups[:2], peaks, SCENE.radius, SCENE.K) == [0, 0]
+
+
+def _log_disc(shape, circle, inside, outside=0.0) -> np.ndarray:
+    """A log-maximum image: `outside` everywhere, `inside` within the circle (u, v, r)."""
+    v, u = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float64)
+    cu, cv, r = circle
+    return np.where(np.hypot(u - cu, v - cv) <= r, inside, outside)
+
+
+def test_a_candidate_found_inside_or_around_an_outline_that_is_seen_is_that_sphere():
+    # A chrome sphere (outline 25.4 px) whose lower half mirrors the floor a little darker
+    # than itself: Hough may find its inner ring (18 px, higher) or a circle about it and its
+    # reflection of the floor (29.6 px, 6 px lower; the grid's glossy stage at 24 photos).
+    outline = (100.0, 100.0, 25.4)
+    image = _log_disc((200, 200), outline, 2.0)
+    image = np.where(_log_disc((200, 200), (100.0, 106.0, 29.6), 1.0) > 0, np.maximum(
+        image, 0.5), image)  # the floor's reflection, brighter than the floor
+    ring, around = (100.0, 94.0, 18.0), (97.0, 106.0, 29.6)
+    assert _found_about_its_outline(image, ring, outline)
+    assert _found_about_its_outline(image, around, outline)
+    # No sphere of that size there: a shiny part 29.6 px across (uniform inside, so no outline
+    # is seen where a sphere fitted onto the floor's plane would be), and one 18 px across on
+    # the plain floor.  Nor is a circle that does not hold the outline's centre.
+    big_part, small_part = _log_disc((200, 200), around, 2.0), _log_disc((200, 200), ring, 2.0)
+    assert not _found_about_its_outline(big_part, around, outline)
+    assert not _found_about_its_outline(small_part, ring, outline)
+    assert not _found_about_its_outline(image, (140.0, 100.0, 29.6), outline)
 
 
 def directional_camera(rng: np.random.Generator) -> np.ndarray:

@@ -218,3 +218,20 @@ def test_the_old_homes_still_export_what_moved_out():
         new_mod = importlib.import_module(f"ffls.lights.{new}")
         for name in names.split():
             assert getattr(old_mod, name) is getattr(new_mod, name), f"{old}.{name}"
+
+
+def test_a_sphere_without_an_outline_fit_round_trips_through_the_json_cache():
+    # A glossy sphere whose centre came from its circle has no edge residual (NaN): the
+    # detection cache (`allow_nan=False`, as JSON wants) must still be written, and read back
+    # as NaN; any other non-finite figure (a record's) is written as null.
+    import json
+
+    from ffls.files import finite_or_none
+    from ffls.lights.spheres import Sphere
+
+    s = Sphere(np.array([0.1, -0.2, 1.5]), 0.03, (120.0, 80.0, 20.0), float("nan"), 0)
+    text = json.dumps(s.to_dict(), allow_nan=False)
+    back = Sphere.from_dict(json.loads(text))
+    assert np.isnan(back.edge_residual_px) and np.allclose(back.center, s.center)
+    record = {"fit": {"rms": float("inf"), "per": [1.0, float("nan")]}, "ok": (2.0, 3)}
+    assert finite_or_none(record) == {"fit": {"rms": None, "per": [1.0, None]}, "ok": [2.0, 3]}

@@ -112,6 +112,20 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
     write_bytes_atomic(path, text.encode("utf-8"))
 
 
+def finite_or_none(obj: Any) -> Any:
+    """`obj` with every non-finite float (in nested dicts, lists and tuples) replaced by None:
+    JSON has no NaN, and a fit that did not converge must not stop a cache being written."""
+    import math
+
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [finite_or_none(v) for v in obj]
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike[str], data: Any) -> None:
     """Write `data` as indented JSON (stable key order as given) atomically."""
     write_text_atomic(path, json.dumps(data, indent=2, allow_nan=False) + "\n")

@@ -260,12 +260,12 @@ def detect_spheres_for_capture(
 
 def _write_detection(cache_file: Path, image: NDArray, result: SpheresResult) -> None:
     """The detection cache: the result (JSON) and the image it was found in (.npy)."""
-    from ffls.files import atomic_path, write_json_atomic
+    from ffls.files import atomic_path, finite_or_none, write_json_atomic
 
     with atomic_path(cache_file.with_suffix(".npy")) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, np.asarray(image, dtype=np.float32))
-    write_json_atomic(cache_file, result.to_dict())
+    write_json_atomic(cache_file, finite_or_none(result.to_dict()))
 
 
 def _has_glossy(capture) -> bool:

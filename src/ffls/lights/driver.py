@@ -22,6 +22,7 @@ from numpy.typing import NDArray
 from ffls.cache import read_cached, stamp_line
 from ffls.display import luminance
 from ffls.errors import CaptureError, FflsError
+from ffls.files import finite_or_none
 from ffls.lights.calibration import calibrate_spheres
 from ffls.lights.detect import detect_spheres_for_capture
 from ffls.lights.evidence import drop_spheres, limit_spheres, screen_spheres
@@ -256,11 +257,11 @@ def guard_entry(entry: LightEntry) -> LightEntry:
         reason = "the light fit diverged (non-finite direction, position or irradiance)"
         if not entry.ok and entry.reason:
             reason = f"{entry.reason}; {reason}"
-        out = _rejected(entry.image, reason, per_sphere=_finite_or_none(entry.per_sphere))
-        out.extra = _finite_or_none(entry.extra)
+        out = _rejected(entry.image, reason, per_sphere=finite_or_none(entry.per_sphere))
+        out.extra = finite_or_none(entry.extra)
         return out
-    entry.per_sphere = _finite_or_none(entry.per_sphere)
-    entry.extra = _finite_or_none(entry.extra)
+    entry.per_sphere = finite_or_none(entry.per_sphere)
+    entry.extra = finite_or_none(entry.extra)
     return entry
 
 
@@ -524,7 +525,7 @@ def reject_diverged(spheres: SpheresResult, before: SpheresResult | None = None,
            for i, s in enumerate(spheres.spheres)
            if not (np.all(np.isfinite(s.center)) and np.isfinite(s.bounce))}
     if not bad:
-        spheres.calibration = _finite_or_none(spheres.calibration)
+        spheres.calibration = finite_or_none(spheres.calibration)
         return spheres
     if len(bad) == len(spheres.spheres):
         if before is None:
@@ -532,21 +533,10 @@ def reject_diverged(spheres: SpheresResult, before: SpheresResult | None = None,
         before.calibration = {"failed": "the shading calibration diverged for every sphere"}
         return before
     out = drop_spheres(spheres, bad, stage_origin, stage_up)
-    out.calibration = _finite_or_none({
+    out.calibration = finite_or_none({
         key: ([v for i, v in enumerate(val) if i not in bad] if isinstance(val, list) else val)
         for key, val in spheres.calibration.items()})
     return out
-
-
-def _finite_or_none(obj: Any) -> Any:
-    """`obj` with every non-finite float replaced by None (JSON has no NaN)."""
-    if isinstance(obj, float):
-        return obj if np.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite_or_none(v) for v in obj]
-    return obj
 
 
 def _photos_digest(capture) -> str:
@@ -653,13 +643,18 @@ def capture_light_model(params: LightsParams, spheres: SpheresResult) -> LightsP
 def _measured_glossy_errors(spheres: SpheresResult, params: LightsParams) -> LightsParams:
     """`params` with the highlight and shadow-edge errors the glossy centres' fit measured
     (``glossy_refinement``: its median residuals, in units of the errors it states, taken as
-    0.6745 standard deviations — the median of |r| for a normal law), when it was accepted.
+    0.6745 standard deviations — the median of |r| for a normal law), and the light's angular
+    spread its shadows' edges showed (``source_spread_rad``), when it was accepted.  When the
+    long shadows' penumbra is wider than a step (``long_shadow_penumbra_px`` over
+    `ffls.lights.penumbra.SHARP_PENUMBRA_PX`: an extended light), ``glossy_shadows`` left to
+    the capture (None) is turned off.
 
     Why: the stated errors are guesses; on the generalisation grid the fit's highlight
     residuals are 0.05–0.14 of theirs, so in a photo's fit to its highlights and its shadows
     (`ffls.lights.glossy_fit.fit_photo_light`) the shadows outweighed the highlights, and an
     area light's soft shadow edges pulled the light 0.2–0.3° up."""
     from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX
+    from ffls.lights.penumbra import SHARP_PENUMBRA_PX
     from ffls.lights.robust import MEDIAN_ABS
 
     for record in spheres.candidates:
@@ -669,8 +664,20 @@ def _measured_glossy_errors(spheres: SpheresResult, params: LightsParams) -> Lig
         h, s = info.get("highlight_rms"), info.get("shadow_rms_px")
         if h is None or s is None or not (np.isfinite(h) and np.isfinite(s) and h > 0 and s > 0):
             continue
-        return replace(params, glossy_highlight_px=float(HIGHLIGHT_SIGMA_PX * h / MEDIAN_ABS),
-                       glossy_shadow_px=float(s / MEDIAN_ABS))
+        spread, long = info.get("source_spread_rad"), info.get("long_shadow_penumbra_px")
+        scale = float(info.get("reduced_by", 1))  # its stated errors' pixels, full-size
+        params = replace(params, glossy_highlight_px=float(scale * HIGHLIGHT_SIGMA_PX * h
+                                                           / MEDIAN_ABS),
+                         glossy_shadow_px=float(s / MEDIAN_ABS),
+                         glossy_source_spread=None if spread is None or not np.isfinite(spread)
+                         else float(spread))
+        if (params.glossy_shadows is None and long is not None
+                and not long <= SHARP_PENUMBRA_PX):
+            # An extended light: its long shadows are penumbrae, not the point source's steps
+            # the shadow fit reads, and its sharp edges near the spheres' feet fix a low
+            # light poorly (0.1–0.2 px of bias there, 0.8° of light).  The highlights alone.
+            params = replace(params, glossy_shadows=False)
+        return params
     return params
 
 
@@ -726,7 +733,7 @@ def photo_reading(capture, spheres: SpheresResult, params: LightsParams,
         check = check_luma(pick, rows, cols, capture.camera.response, reference)
     except (FflsError, OSError, ValueError) as exc:
         check = not_usable(f"cannot read the photos to compare ({exc})")
-    record = _finite_or_none(check.to_dict())
+    record = finite_or_none(check.to_dict())
     if cache_file is not None:
         write_json_atomic(cache_file, record)
     if check.usable:
@@ -833,7 +840,7 @@ def estimate_capture_lights(
         "bounce": float(s.bounce), "masked_pixels": len(s.excluded),
         "limb_depth": None if s.limb_depth is None else [float(x) for x in s.limb_depth]})
         for s in spheres.spheres]
-    extra = {"parameters": asdict(params), "calibration": _finite_or_none(spheres.calibration),
-             "candidates": _finite_or_none(spheres.candidates),
-             "photo_reading": _finite_or_none(reading)}
+    extra = {"parameters": asdict(params), "calibration": finite_or_none(spheres.calibration),
+             "candidates": finite_or_none(spheres.candidates),
+             "photo_reading": finite_or_none(reading)}
     return LightsData(stage=spheres.stage, entries=entries, spheres=records, extra=extra)

@@ -72,10 +72,13 @@ def _observed_highlights(stack: NDArray, centers: FloatArray, radius: float, K: 
 def refine_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
-    restarts: int = 1,
+    restarts: int = 1, measure_light: bool = True,
 ) -> tuple[FloatArray, dict]:
     """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows
-    (`fit_glossy_centres`), then fitted again `restarts` times about the centres found.
+    (`fit_glossy_centres`), then fitted again `restarts` times about the centres found; with
+    `measure_light`, the light's angular size from the widths of the shadows' edges at the
+    centres and lights found (``source_spread_rad``, ``edge_blur_px``,
+    ``long_shadow_penumbra_px``: `ffls.lights.penumbra`).
 
     Why again: the fit's weak prior holds each centre near where it starts, and a glossy
     silhouette can start 5–10 px off (24 photos of the generalisation grid's glossy stage: a
@@ -103,6 +106,12 @@ def refine_glossy_centres(
     if "moved_px" in info:
         focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
         info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
+    fitted = info.pop("_lights", None)
+    if measure_light and fitted is not None and "refused" not in info:
+        K = np.asarray(K, dtype=np.float64)
+        dist = None if distortion is None else np.asarray(distortion, dtype=np.float64)
+        info.update(_source_spread(stack, *fitted[:2], C, *fitted[2:5], radius, K, dist,
+                                   fitted[5]))
     return C, info
 
 
@@ -343,6 +352,8 @@ def fit_glossy_centres(
         info["model"] = "near"
         info["light_distances"] = [None if q <= 1e-9 else float(np.linalg.norm(
             L[i] / q + m0 - C.mean(axis=0))) for i, q in enumerate(inv)]
+    # Its lights, for the light's size (`refine_glossy_centres`; not a record: popped there).
+    info["_lights"] = (photos, pj, L, inv, m0, near)
     if len(sh_rays) < 20 * k_n:
         info["refused"] = f"too few shadow edge points ({len(sh_rays)}) to pin the centres"
         return C0, info
@@ -352,6 +363,32 @@ def fit_glossy_centres(
                            f" light per photo (median residual {h_rms:.1f} standard errors)")
         return C0, info
     return C, info
+
+
+def _source_spread(stack: NDArray, photos: Sequence[int], pj: dict, C: FloatArray,
+                   L: FloatArray, inv: FloatArray, m0: FloatArray, radius: float, K: NDArray,
+                   dist: NDArray | None, near: bool) -> dict:
+    """The light's angular spread (``source_spread_rad``), the image's own edge blur
+    (``edge_blur_px``) and the penumbra of the long shadows (``long_shadow_penumbra_px``: at
+    the 90th percentile of the edges' sensitivity), from the widths of the shadows' edges at
+    the fitted centres and lights (`ffls.lights.penumbra`)."""
+    from ffls.lights.penumbra import photo_edge_widths, source_spread
+
+    n, dd = floor_plane(C, radius)
+    widths, sens = [], []
+    for j in photos:
+        position = None
+        lights = np.repeat(L[pj[j]][None], len(C), axis=0)
+        if near and inv[pj[j]] > 0:
+            position = m0 + L[pj[j]] / inv[pj[j]]
+            lights = np.array([normalize(position - c) for c in C])
+        w, g = photo_edge_widths(stack[j], C, radius, lights, n, dd, K, dist, position)
+        widths.append(w)
+        sens.append(g)
+    sens_all = np.concatenate(sens)
+    spread, blur = source_spread(np.concatenate(widths), sens_all)
+    long = spread * float(np.percentile(sens_all, 90)) if len(sens_all) else 0.0
+    return {"source_spread_rad": spread, "edge_blur_px": blur, "long_shadow_penumbra_px": long}
 
 
 def jsonable(info: dict) -> dict:
@@ -401,7 +438,7 @@ def fit_photo_light(
     centers: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
     highlights: Sequence[tuple[int, FloatArray, float]], direction: ArrayLike,
     position: ArrayLike | None = None, near: bool = False,
-    shadow_sigma_px: float | None = None,
+    shadow_sigma_px: float | None = None, source_spread: float = 0.0,
 ) -> PhotoLight:
     """One photo's light from its glossy highlights *and* its spheres' shadows on the floor,
     the centres held (`fit_glossy_centres` with one photo and no centre unknown).
@@ -427,6 +464,8 @@ def fit_photo_light(
     shadow_sigma_px : float, optional — a shadow edge point's standard error in pixels
         (default `SHADOW_SIGMA_PX`; the capture's measured one weighs the shadows against the
         highlights as they deserve, `ffls.lights.driver.capture_light_model`).
+    source_spread : float — the light's angular spread (radians, `ffls.lights.penumbra`): the
+        shadow edge points whose penumbra is wider than a step are left out (`sharp_edges`).
 
     Returns
     -------
@@ -435,6 +474,7 @@ def fit_photo_light(
     """
     from scipy.optimize import least_squares
 
+    from ffls.lights.penumbra import outline_sensitivity, sharp_edges
     from ffls.lights.shadows import shadow_window
 
     K = np.asarray(K, dtype=np.float64)
@@ -490,6 +530,11 @@ def fit_photo_light(
         for k in range(len(C)):
             pts = shadow_edges(image, C, k, radius, lights[k], n, dd, K, dist, reach,
                                position=P)
+            if source_spread > 0 and len(pts):
+                outline = outline_sensitivity(C[k], radius, lights[k], n, dd, K, dist,
+                                              position=P)
+                if outline is not None:
+                    pts = pts[sharp_edges(pts, outline, source_spread)]
             if len(pts) < 8:
                 continue
             r = pixels_to_rays(pts, K, dist)

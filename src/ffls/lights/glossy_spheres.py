@@ -8,7 +8,7 @@ centres fitted to the photos' highlights and the spheres' shadows
 
 - **without hints** (`detect_glossy_spheres`): candidates by their highlights, judged by their
   size, by their own highlights' residual and by the plane of their centres as matte ones are
-  (`ffls.lights.evidence`), with near lights too (`_found_at_inner_ring`, `_stray_highlights`,
+  (`ffls.lights.evidence`), with near lights too (`_found_about_its_outline`, `_stray_highlights`,
   `_odd_one_out`);
 - **at hinted circles** (`fit_hinted_spheres`): hints win over every piece of evidence; a
   matte sphere of a mixed set (``[spheres] kinds``) is fitted as a matte one.
@@ -152,11 +152,12 @@ def detect_glossy_spheres(
         for r, flat in zip(fitted, on_plane, strict=True):
             seen = float(r["circle_px"][2])
             there = float(r["sphere_fit"].circle_px[2])
-            if abs(there - seen) > GLOSSY_SIZE_SHARE * there and flat and _found_at_inner_ring(
+            if abs(there - seen) > GLOSSY_SIZE_SHARE * there and flat and _found_about_its_outline(
                     logmax, r["circle_px"], r["sphere_fit"].circle_px):
-                # A chrome sphere found at the ring where it mirrors the dark room (under near
-                # lights no one direction tells the ring from the outline, `choose_by_
-                # reflection`): the sphere is where the fit puts it, its outline is seen there.
+                # A chrome sphere found at the ring where it mirrors the dark room, or about
+                # its outline and its reflection of the floor (under near lights no one
+                # direction tells them from the outline, `choose_by_reflection`): the sphere
+                # is where the fit puts it, its outline is seen there.
                 r["found_at_px"], r["circle_px"] = r["circle_px"], [
                     float(x) for x in r["sphere_fit"].circle_px]
                 continue
@@ -242,26 +243,36 @@ STRAY_RMS = 1.0
 STRAY_RATIO = 4.0
 
 
-def _found_at_inner_ring(logmax: NDArray, found: Sequence[float], outline: Sequence[float]
-                         ) -> bool:
-    """Whether a candidate's circle `found` (u, v, r pixels) lies inside the `outline` a sphere
-    of radius R has at its fitted centre, and that outline is seen in the log-maximum image
-    (`ffls.lights.glossy_detect.edge_support` at least `EDGE_SHARE` of the found circle's).
+def _found_about_its_outline(logmax: NDArray, found: Sequence[float], outline: Sequence[float]
+                             ) -> bool:
+    """Whether a candidate's circle `found` (u, v, r pixels) is a misfit of the `outline` a
+    sphere of radius R has at its fitted centre, and that outline is seen in the log-maximum
+    image (`ffls.lights.glossy_detect.edge_support`): either `found` lies inside the outline
+    and the outline's support is at least `EDGE_SHARE` of the found circle's (an inner ring),
+    or `found` is the larger, holds the outline's centre, and the outline is seen at least as
+    well as it (a circle around the outline).
 
-    Why: under a hand-held lamp or an area light at 2 m, a chrome sphere of the grid's glossy
-    stage (24 photos) was found at its inner ring (19.7 px on a 24.9 px sphere); the
-    highlights and shadows put it right (25.4 px there), and the size test dropped it.  A
-    shiny part smaller than a sphere, fitted onto the floor's plane, lies inside the outline
-    too, but no outline is seen about it there (the floor); one of the object, where the
-    object's outline may be seen, is fitted off the spheres' plane (27 radii; the caller
-    asks for the plane first)."""
+    Why: under a hand-held lamp or an area light at 2 m, chrome spheres of the grid's glossy
+    stage (24 photos) were found at their inner ring (19.7 px on a 24.9 px sphere) or at a
+    circle about them, taking in their reflection of the floor below (29.6 px, 6.5 px
+    towards the floor, on a 25.4 px sphere); the highlights and shadows put them right
+    (outlines seen in 76–99 % of the directions, the found circles in 54–64 %), and the size
+    test dropped them.  A shiny part smaller than a sphere, fitted onto the floor's plane,
+    lies inside the outline too, but no outline is seen about it there (the floor); one
+    larger than a sphere so fitted has its outline seen, its inside rather not; one of the
+    object, where the object's outline may be seen, is fitted off the spheres' plane (27
+    radii; the caller asks for the plane first), or leaves its highlights off the others'
+    lights (`_stray_highlights`, which the caller asks next)."""
     from ffls.lights.glossy_detect import EDGE_SHARE, edge_support
 
     fu, fv, fr = (float(x) for x in found)
     ou, ov, orr = (float(x) for x in outline)
-    if not (fr < orr and np.hypot(fu - ou, fv - ov) + fr <= orr + 1.5):
-        return False
-    return edge_support(logmax, outline) >= EDGE_SHARE * edge_support(logmax, found)
+    offset = float(np.hypot(fu - ou, fv - ov))
+    if fr < orr and offset + fr <= orr + 1.5:
+        return edge_support(logmax, outline) >= EDGE_SHARE * edge_support(logmax, found)
+    if fr > orr and offset < fr:
+        return edge_support(logmax, outline) >= edge_support(logmax, found)
+    return False
 
 
 def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhouettes: dict,
@@ -297,7 +308,8 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
     for i, r in enumerate(fitted):
         rest = [q for j, q in enumerate(fitted) if j != i]
         start = np.array([silhouettes[id(q)].center for q in rest])
-        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist,
+                                              measure_light=False)
         if "refused" in info:
             continue
         radii = [_image_radius(c, radius, K, dist) for c in refined]
@@ -474,6 +486,14 @@ def _to_full_size(result: SpheresResult, factor: int, K: NDArray, dist: NDArray,
     for rec in result.candidates:
         u, v, r = rec["circle_px"]
         rec["circle_px"] = [factor * (u + 0.5) - 0.5, factor * (v + 0.5) - 0.5, factor * r]
+        info = rec.get("glossy_refinement")
+        if info:
+            # Its figures in pixels of the full-size photos (the highlights' residual is in
+            # units of their stated error, which was in reduced pixels: `reduced_by`).
+            for key in ("shadow_rms_px", "edge_blur_px", "long_shadow_penumbra_px"):
+                if info.get(key) is not None:
+                    info[key] = factor * float(info[key])
+            info["reduced_by"] = factor
     result.percentile = cv2.resize(np.asarray(result.percentile, np.float32),
                                    (full_shape[1], full_shape[0]))
 

@@ -412,7 +412,7 @@ def estimate_light(
     if any_glossy:
         entry = _glossy_entry(image, stage, fits, idx, origins, centers, params, disagreement,
                               total_sat, values, sats, pixels, up, kappa, radii)
-        if (params.glossy_shadows and all(fits[i].kind == "glossy" for i in idx)
+        if (params.glossy_shadows is not False and all(fits[i].kind == "glossy" for i in idx)
                 and K >= 3 and np.allclose(radii, radii[0])):
             entry = _with_shadow_light(entry, stage, fits, idx, origins, spheres, params,
                                        read_luminance)
@@ -645,7 +645,8 @@ def _with_shadow_light(entry: LightEntry, stage, fits: Sequence[SphereFit], idx:
     got = fit_photo_light(read_luminance, centers, float(spheres.spheres[0].radius), spheres.K,
                           spheres.distortion, highlights, d0, p0,
                           near=params.near and params.near_known,
-                          shadow_sigma_px=params.glossy_shadow_px)
+                          shadow_sigma_px=params.glossy_shadow_px,
+                          source_spread=params.glossy_source_spread or 0.0)
     if got.position is not None and not params.near:
         got.refused = got.refused or "a near light, but the fits take every light as distant"
     if got.position is not None and (np.linalg.norm(got.position - O) > params.far_factor

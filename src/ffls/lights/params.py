@@ -17,8 +17,10 @@ from dataclasses import asdict, dataclass
 # 6: a two-sphere near light checked against the capture's distance; neighbouring spheres;
 # 7: a sphere that fits clearly worse than the others weighs less in the joint fit;
 # 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected;
-# 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels
-LIGHTS_VERSION = 10
+# 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels;
+# 10: glossy centres of a mixed set from the matte spheres' lights; 11: glossy photos' lights
+# from their highlights and their sharp shadow edges (`ffls.lights.penumbra`)
+LIGHTS_VERSION = 11
 
 
 @dataclass(frozen=True)
@@ -116,17 +118,24 @@ class LightsParams:
         12 MP, stops 6 and 8).
     glossy_center_px : float — the standard error (pixels) of a glossy sphere's highlight
         centre, which sets its weight against the matte spheres (`ffls.lights.glossy`).
-    glossy_shadows : bool — with three or more spheres all glossy, refine each photo's light
-        with its spheres' shadows on the floor as well as its highlights
-        (`ffls.lights.glossy_fit.fit_photo_light`; the entry's ``shadow_fit``).  Off by
-        default: on the generalisation grid it fixes a hand-held lamp 14° above the floor
-        (0.99° → 0.15°) but moves a 10 cm light at 2 m, 12° above the floor, 0.6–0.7° away
-        from where its highlights put it within 0.3° (`docs/benchmarks.md`, stop 18).
+    glossy_shadows : bool or None — with three or more spheres all glossy, refine each
+        photo's light with its spheres' shadows on the floor as well as its highlights
+        (`ffls.lights.glossy_fit.fit_photo_light`; the entry's ``shadow_fit``), from the shadow
+        edges a point source would cast as sharply (`glossy_source_spread`).  None (default):
+        unless the capture's long shadows are penumbrae (an extended light,
+        `ffls.lights.driver.capture_light_model` turns it off); True, False: always, never.  On the
+        generalisation grid it fixes a hand-held lamp 14° above the floor (0.99° → 0.14°);
+        with every edge used, a 10 cm light at 2 m, 12° above the floor, was moved 0.6–0.7°
+        by its penumbrae (`docs/benchmarks.md`, stops 18 and 19).
     glossy_highlight_px, glossy_shadow_px : float or None — the standard errors (pixels) of
         a highlight's centre and of a shadow's edge point as the capture's glossy centres'
         fit measured them (its median residuals, `ffls.lights.driver.capture_light_model`),
         which weigh the two against each other in `fit_photo_light`; None: the stated ones
         (`ffls.lights.glossy_fit.HIGHLIGHT_SIGMA_PX`, ``SHADOW_SIGMA_PX``).
+    glossy_source_spread : float or None — the light's angular spread (radians, one standard
+        deviation) that the capture's shadow edges measured at the glossy centres' fit
+        (`ffls.lights.penumbra`); a photo's shadow edge points whose penumbra it makes wider
+        than a step are left out of `fit_photo_light`.  None: not measured (every edge used).
     cell_samples : int — each of those thinned pixels is read as the mean of this many
         squared image samples over its lattice cell (1: the pixel alone), so that the fits
         see most of the photo's information at the cost of `one_ray_pixels` rays
@@ -193,9 +202,10 @@ class LightsParams:
     min_lit_cos: float | None = None
     highlight_cone_deg: float = 0.0
     glossy_center_px: float = 0.25
-    glossy_shadows: bool = False
+    glossy_shadows: bool | None = None
     glossy_highlight_px: float | None = None
     glossy_shadow_px: float | None = None
+    glossy_source_spread: float | None = None
     one_ray_pixels: int = 1000
     cell_samples: int = 5
     calibration_max_rms: float = 0.02

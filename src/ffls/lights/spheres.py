@@ -192,7 +192,9 @@ class Sphere:
     def to_dict(self) -> dict:
         return {
             "center": [float(x) for x in self.center], "radius": float(self.radius),
-            "edge_residual_px": float(self.edge_residual_px),
+            # NaN: no outline fit (a glossy sphere's centre from its circle); JSON has no NaN.
+            "edge_residual_px": float(self.edge_residual_px)
+            if np.isfinite(self.edge_residual_px) else None,
             "circle_px": [float(x) for x in self.circle_px], "edge_points": int(self.edge_points),
             "silhouette_center": None if self.silhouette_center is None
             else [float(x) for x in self.silhouette_center],
@@ -206,7 +208,8 @@ class Sphere:
     def from_dict(cls, d: dict) -> Sphere:
         sc = d.get("silhouette_center")
         return cls(np.asarray(d["center"], float), float(d["radius"]),
-                   tuple(float(x) for x in d["circle_px"]), float(d["edge_residual_px"]),
+                   tuple(float(x) for x in d["circle_px"]),
+                   float("nan") if d["edge_residual_px"] is None else float(d["edge_residual_px"]),
                    int(d["edge_points"]), None if sc is None else np.asarray(sc, float),
                    float(d.get("bounce", 0.0)),
                    [(int(r), int(c)) for r, c in d.get("excluded", [])],
