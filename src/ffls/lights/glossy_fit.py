@@ -49,22 +49,36 @@ def towards_light(L: FloatArray, s: FloatArray | float, X: FloatArray, m: FloatA
 
 
 def _observed_highlights(stack: NDArray, centers: FloatArray, radius: float, K: NDArray,
-                         distortion: NDArray | None) -> list[list]:
-    """Per photo, per sphere, the chosen highlight (`ffls.lights.glossy`) or None."""
+                         distortion: NDArray | None, seen: dict | None = None) -> list[list]:
+    """Per photo, per sphere, the chosen highlight (`ffls.lights.glossy`) or None.
+
+    `seen`, optional: a sphere's highlight candidates by (photo, centre) for this `stack`,
+    radius and camera, kept between calls.  Why: a capture's detection fits the same
+    starting centres again and again (distant and near lights, each candidate left out in
+    turn, `ffls.lights.glossy_spheres._odd_one_out`), and each highlight's lobe fit
+    (`ffls.lights.highlight_lobe`) was half of its cost (200 of 420 s on 12 photos)."""
     from ffls.lights.glossy import choose_consistent, glossy_pixels, highlight_candidates
 
     shape = stack.shape[1:]
-    pix = [glossy_pixels(c, radius, K, distortion, shape) for c in centers]
+    seen = {} if seen is None else seen
+    keys = [np.asarray(c, dtype=np.float64).tobytes() for c in centers]
+    pix: dict[int, object] = {}
     out = []
     for j in range(len(stack)):
         cands = []
-        for c, sp in zip(centers, pix, strict=True):
-            if len(sp) < 10:
-                cands.append([])
-                continue
-            y = np.asarray(stack[j], dtype=np.float64)[sp.rows, sp.cols]
-            cands.append(highlight_candidates(y, np.zeros(len(y), bool), sp, c, radius, K,
-                                              distortion))
+        for k, c in enumerate(centers):
+            key = (j, keys[k])
+            if key not in seen:
+                if k not in pix:
+                    pix[k] = glossy_pixels(c, radius, K, distortion, shape)
+                sp = pix[k]
+                if len(sp) < 10:
+                    seen[key] = []
+                else:
+                    y = np.asarray(stack[j], dtype=np.float64)[sp.rows, sp.cols]
+                    seen[key] = highlight_candidates(y, np.zeros(len(y), bool), sp, c, radius,
+                                                     K, distortion)
+            cands.append(seen[key])
         out.append(choose_consistent(cands))
     return out
 
@@ -72,13 +86,17 @@ def _observed_highlights(stack: NDArray, centers: FloatArray, radius: float, K: 
 def refine_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
-    restarts: int = 1, measure_light: bool = True,
+    restarts: int = 1, measure_light: bool = True, seen: dict | None = None,
+    near: bool | None = None,
 ) -> tuple[FloatArray, dict]:
     """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows
     (`fit_glossy_centres`), then fitted again `restarts` times about the centres found; with
     `measure_light`, the light's angular size from the widths of the shadows' edges at the
     centres and lights found (``source_spread_rad``, ``edge_blur_px``,
-    ``long_shadow_penumbra_px``: `ffls.lights.penumbra`).
+    ``long_shadow_penumbra_px``: `ffls.lights.penumbra`).  `seen`: the highlights already
+    found on this `stack` (`_observed_highlights`; a dict the caller keeps between calls).
+    `near`: None tries distant lights, then near ones when the highlights ask for them (below);
+    True or False fits that model alone.
 
     Why again: the fit's weak prior holds each centre near where it starts, and a glossy
     silhouette can start 5–10 px off (24 photos of the generalisation grid's glossy stage: a
@@ -90,14 +108,14 @@ def refine_glossy_centres(
     """
     C0 = np.array(centers, dtype=np.float64)
     C, info = _fit_and_again(stack, C0, radius, K, distortion, rounds, min_cos_view, restarts,
-                             near=False)
+                             near=bool(near), seen=seen)
     h_far = info.get("highlight_rms")
-    if "distant light per photo" in info.get("refused", "") or (
-            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS):
+    if near is None and ("distant light per photo" in info.get("refused", "") or (
+            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS)):
         # The highlights disagree with one distant light per photo: near lights (a hand-held
         # lamp) are fitted with their distances; refused too, the distant fit's record stands.
         C_near, info_near = _fit_and_again(stack, C0, radius, K, distortion, rounds,
-                                           min_cos_view, restarts, near=True)
+                                           min_cos_view, restarts, near=True, seen=seen)
         h_near = info_near.get("highlight_rms")
         if "refused" not in info_near and ("refused" in info or h_near < NEAR_GAIN * h_far):
             C, info = C_near, info_near
@@ -117,15 +135,17 @@ def refine_glossy_centres(
 
 def _fit_and_again(stack: NDArray, C0: FloatArray, radius: float, K: ArrayLike,
                    distortion: ArrayLike | None, rounds: int, min_cos_view: float,
-                   restarts: int, near: bool) -> tuple[FloatArray, dict]:
+                   restarts: int, near: bool, seen: dict | None = None
+                   ) -> tuple[FloatArray, dict]:
     """`fit_glossy_centres` from C0, then `restarts` times from its own result (a refused
     restart leaves the last accepted fit)."""
-    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view, near)
+    C, info = fit_glossy_centres(stack, C0, radius, K, distortion, rounds, min_cos_view, near,
+                                 seen)
     for _ in range(restarts):
         if "refused" in info:
             break
         again, info_again = fit_glossy_centres(stack, C, radius, K, distortion, rounds,
-                                               min_cos_view, near)
+                                               min_cos_view, near, seen)
         if "refused" in info_again:
             break
         C, info = again, info_again
@@ -150,7 +170,7 @@ def _moved_px(c: FloatArray, c0: FloatArray, focal: float) -> float:
 def fit_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
-    near: bool = False,
+    near: bool = False, seen: dict | None = None,
 ) -> tuple[FloatArray, dict]:
     """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows.
 
@@ -200,7 +220,7 @@ def fit_glossy_centres(
     if k_n < 3:
         return C0, {"refused": "fewer than three spheres fix no floor plane"}
     focal = 0.5 * (K[0, 0] + K[1, 1])
-    hls = _observed_highlights(stack, C0, radius, K, dist)
+    hls = _observed_highlights(stack, C0, radius, K, dist, seen)
     # Photos where at least two spheres show a highlight well inside their disc.
     obs = []  # (photo, sphere, ray, sigma_rad)
     for j, picks in enumerate(hls):

@@ -133,9 +133,11 @@ def detect_glossy_spheres(
     fitted = [r for r in every if r["reason"] is None]
     silhouettes = {id(r): r["sphere_fit"] for r in fitted}
     judged = False  # whether the refined centres' size and plane tests ran
+    found_highlights: dict = {}  # about each starting centre, for every fit below
     while True:
         start = np.array([silhouettes[id(r)].center for r in fitted])
-        refined, info = refine_glossy_centres(stack, start, radius, K, dist)
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist,
+                                              seen=found_highlights)
         for r, c in zip(fitted, refined, strict=True):
             _take_refined(r, c, silhouettes[id(r)], info, radius, K, dist)
         if not coplanar or "refused" in info or len(fitted) < 4:
@@ -178,14 +180,15 @@ def detect_glossy_spheres(
                     f"others reflect (median residual {own:.1f} standard errors, the others' "
                     f"{others:.2f}): a shiny part of the object")
                 _rather_the_odd_one(stack, fitted, fitted[k], silhouettes, radius, K, dist,
-                                    stage_up)
+                                    stage_up, found_highlights)
                 fitted = [r for r in fitted if r["reason"] is None]
                 continue
             worst = worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
                                     "fitted to the highlights and shadows")
             if worst is None:
                 break
-            _rather_the_odd_one(stack, kept, worst, silhouettes, radius, K, dist, stage_up)
+            _rather_the_odd_one(stack, kept, worst, silhouettes, radius, K, dist, stage_up,
+                                found_highlights)
             kept = [r for r in kept if r["reason"] is None]
         if len(kept) < 3:
             break
@@ -276,13 +279,14 @@ def _found_about_its_outline(logmax: NDArray, found: Sequence[float], outline: S
 
 
 def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhouettes: dict,
-                        radius: float, K: NDArray, dist: NDArray, stage_up) -> None:
+                        radius: float, K: NDArray, dist: NDArray, stage_up,
+                        seen: dict | None = None) -> None:
     """With five candidates or more, the one a test dropped (`worst`, its reason set) may be a
     real sphere another candidate pulled: the candidate without which the rest agree
     (`_odd_one_out`) is dropped instead, off their plane, and `worst` kept."""
     if len(fitted) < 5:
         return
-    odd = _odd_one_out(stack, fitted, silhouettes, radius, K, dist, stage_up)
+    odd = _odd_one_out(stack, fitted, silhouettes, radius, K, dist, stage_up, seen)
     if odd is None or odd[0] is worst:
         return
     worst["reason"] = None
@@ -292,7 +296,8 @@ def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhoue
 
 
 def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: float,
-                 K: NDArray, dist: NDArray, stage_up) -> tuple[dict, float] | None:
+                 K: NDArray, dist: NDArray, stage_up, seen: dict | None = None
+                 ) -> tuple[dict, float] | None:
     """The candidate without which the others' centres fit the highlights and shadows and lie
     on one plane, with the least residual: (its record, its distance off their plane in radii,
     from the joint fit's centre); None when no such set is found.
@@ -300,16 +305,21 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
     Why: a shiny ball of the object on a post 2 R high, fitted with four real spheres, left a
     real sphere 4.3 R off the plane and itself nearer; dropped as the farthest, the real
     sphere took the capture with it (the rest's fit refused, 6.4 standard errors).  Without
-    the ball, the four fit at 0.09 standard errors.  One fit a candidate, so only when one is
-    off the plane after a joint fit of five or more."""
+    the ball, the four fit at 0.09 standard errors.  One fit a candidate (no restart, the
+    joint fit's distant or near lights), so only when one is off the plane after a joint fit
+    of five or more.  `seen`: the highlights already found (`refine_glossy_centres`)."""
     from ffls.lights.glossy_fit import refine_glossy_centres
 
+    near = any((r.get("glossy_refinement") or {}).get("model") == "near" for r in fitted)
     best = None
     for i, r in enumerate(fitted):
         rest = [q for j, q in enumerate(fitted) if j != i]
         start = np.array([silhouettes[id(q)].center for q in rest])
-        refined, info = refine_glossy_centres(stack, start, radius, K, dist,
-                                              measure_light=False)
+        # One fit each, with the lights' model the joint fit chose: which candidate the others
+        # agree without is all that is asked (the full refit of four candidates with distant,
+        # then near lights, each fitted twice, was 300 of 450 s on 12 hand-held photos).
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist, restarts=0,
+                                              measure_light=False, seen=seen, near=near)
         if "refused" in info:
             continue
         radii = [_image_radius(c, radius, K, dist) for c in refined]
