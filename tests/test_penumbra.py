@@ -112,3 +112,26 @@ def test_an_edges_blur_and_place_are_fitted_on_a_sloped_noisy_profile():
     assert np.median(t0) == pytest.approx(edge_u - 59.0, abs=0.03)
     # The other way round (bright to dark along the normal) is no clean rising step.
     assert not edge_widths(image, points, -normals)[2].any()
+
+
+@pytest.mark.parametrize("long_px, asked, used", [(1.9, None, False), (0.0, None, None),
+                                                   (1.9, True, True), (0.0, False, False)])
+def test_an_extended_lights_shadows_are_left_out_unless_asked_for(long_px, asked, used):
+    # The glossy centres' record (its measured errors and light size) sets the photos' fit:
+    # the long shadows' penumbra over a pixel turns the shadow refit off when left to the
+    # capture (None), never when the user says which.
+    from types import SimpleNamespace
+
+    from ffls.lights.driver import capture_light_model
+    from ffls.lights.params import LightsParams
+
+    record = {"sphere": 0, "glossy_refinement": {
+        "highlight_rms": 0.12, "shadow_rms_px": 0.05, "source_spread_rad": 0.0155,
+        "edge_blur_px": 0.5, "long_shadow_penumbra_px": long_px, "reduced_by": 2}}
+    spheres = SimpleNamespace(candidates=[record], calibration={})
+    params = capture_light_model(LightsParams(near=False, glossy_shadows=asked), spheres)
+    assert params.glossy_shadows is used
+    assert params.glossy_source_spread == pytest.approx(0.0155)
+    # Its errors in the full-size photos' pixels: the stated 0.15 px was in the reduced ones.
+    assert params.glossy_highlight_px == pytest.approx(2 * 0.15 * 0.12 / 0.6745, rel=1e-3)
+    assert params.glossy_shadow_px == pytest.approx(0.05 / 0.6745, rel=1e-3)
