@@ -87,7 +87,6 @@ def refine_glossy_centres(
     stack: NDArray, centers: ArrayLike, radius: float, K: ArrayLike,
     distortion: ArrayLike | None = None, rounds: int = 3, min_cos_view: float = 0.3,
     restarts: int = 1, measure_light: bool = True, seen: dict | None = None,
-    near: bool | None = None,
 ) -> tuple[FloatArray, dict]:
     """Glossy sphere centres fitted to the photos' highlights and the spheres' shadows
     (`fit_glossy_centres`), then fitted again `restarts` times about the centres found; with
@@ -95,8 +94,6 @@ def refine_glossy_centres(
     centres and lights found (``source_spread_rad``, ``edge_blur_px``,
     ``long_shadow_penumbra_px``: `ffls.lights.penumbra`).  `seen`: the highlights already
     found on this `stack` (`_observed_highlights`; a dict the caller keeps between calls).
-    `near`: None tries distant lights, then near ones when the highlights ask for them (below);
-    True or False fits that model alone.
 
     Why again: the fit's weak prior holds each centre near where it starts, and a glossy
     silhouette can start 5–10 px off (24 photos of the generalisation grid's glossy stage: a
@@ -108,10 +105,10 @@ def refine_glossy_centres(
     """
     C0 = np.array(centers, dtype=np.float64)
     C, info = _fit_and_again(stack, C0, radius, K, distortion, rounds, min_cos_view, restarts,
-                             near=bool(near), seen=seen)
+                             near=False, seen=seen)
     h_far = info.get("highlight_rms")
-    if near is None and ("distant light per photo" in info.get("refused", "") or (
-            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS)):
+    if "distant light per photo" in info.get("refused", "") or (
+            "refused" not in info and h_far is not None and h_far > NEAR_TRY_RMS):
         # The highlights disagree with one distant light per photo: near lights (a hand-held
         # lamp) are fitted with their distances; refused too, the distant fit's record stands.
         C_near, info_near = _fit_and_again(stack, C0, radius, K, distortion, rounds,

@@ -305,21 +305,20 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
     Why: a shiny ball of the object on a post 2 R high, fitted with four real spheres, left a
     real sphere 4.3 R off the plane and itself nearer; dropped as the farthest, the real
     sphere took the capture with it (the rest's fit refused, 6.4 standard errors).  Without
-    the ball, the four fit at 0.09 standard errors.  One fit a candidate (no restart, the
-    joint fit's distant or near lights), so only when one is off the plane after a joint fit
-    of five or more.  `seen`: the highlights already found (`refine_glossy_centres`)."""
+    the ball, the four fit at 0.09 standard errors.  One fit a candidate, so only when one is
+    off the plane after a joint fit of five or more.  `seen`: the highlights already found
+    (`refine_glossy_centres`)."""
     from ffls.lights.glossy_fit import refine_glossy_centres
 
-    near = any((r.get("glossy_refinement") or {}).get("model") == "near" for r in fitted)
     best = None
     for i, r in enumerate(fitted):
         rest = [q for j, q in enumerate(fitted) if j != i]
         start = np.array([silhouettes[id(q)].center for q in rest])
-        # One fit each, with the lights' model the joint fit chose: which candidate the others
-        # agree without is all that is asked (the full refit of four candidates with distant,
-        # then near lights, each fitted twice, was 300 of 450 s on 12 hand-held photos).
-        refined, info = refine_glossy_centres(stack, start, radius, K, dist, restarts=0,
-                                              measure_light=False, seen=seen, near=near)
+        # The full refit (distant, then near lights, each fitted twice): one fit each with the
+        # joint fit's model, cheaper, let the fit without a real sphere win on 24 hand-held
+        # photos (seed 0), and that sphere was dropped.
+        refined, info = refine_glossy_centres(stack, start, radius, K, dist,
+                                              measure_light=False, seen=seen)
         if "refused" in info:
             continue
         radii = [_image_radius(c, radius, K, dist) for c in refined]
