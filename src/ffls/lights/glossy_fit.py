@@ -121,12 +121,11 @@ def refine_glossy_centres(
     if "moved_px" in info:
         focal = 0.5 * (float(np.asarray(K)[0, 0]) + float(np.asarray(K)[1, 1]))
         info["moved_px"] = [_moved_px(c, c0, focal) for c, c0 in zip(C, C0, strict=True)]
-    fitted = info.pop("_lights", None)
-    if measure_light and fitted is not None and "refused" not in info:
+    lights = info.pop("_lights", None)
+    if measure_light and lights is not None and "refused" not in info:
         K = np.asarray(K, dtype=np.float64)
         dist = None if distortion is None else np.asarray(distortion, dtype=np.float64)
-        info.update(_source_spread(stack, *fitted[:2], C, *fitted[2:5], radius, K, dist,
-                                   fitted[5]))
+        info.update(_source_spread(stack, lights, C, radius, K, dist))
     return C, info
 
 
@@ -370,7 +369,7 @@ def fit_glossy_centres(
         info["light_distances"] = [None if q <= 1e-9 else float(np.linalg.norm(
             L[i] / q + m0 - C.mean(axis=0))) for i, q in enumerate(inv)]
     # Its lights, for the light's size (`refine_glossy_centres`; not a record: popped there).
-    info["_lights"] = (photos, pj, L, inv, m0, near)
+    info["_lights"] = _FittedLights(photos, pj, L, inv, m0, near)
     if len(sh_rays) < 20 * k_n:
         info["refused"] = f"too few shadow edge points ({len(sh_rays)}) to pin the centres"
         return C0, info
@@ -382,24 +381,42 @@ def fit_glossy_centres(
     return C, info
 
 
-def _source_spread(stack: NDArray, photos: Sequence[int], pj: dict, C: FloatArray,
-                   L: FloatArray, inv: FloatArray, m0: FloatArray, radius: float, K: NDArray,
-                   dist: NDArray | None, near: bool) -> dict:
+@dataclass
+class _FittedLights:
+    """The photos' lights `fit_glossy_centres` found: ``photos`` (stack indices), ``index``
+    (photo → row of ``directions``), ``directions`` (P, 3) unit, camera frame,
+    ``inverse_distances`` (P,) from ``mean`` (the starting centres' mean; 0: distant), and
+    whether they were fitted as ``near`` ones."""
+
+    photos: Sequence[int]
+    index: dict
+    directions: FloatArray
+    inverse_distances: FloatArray
+    mean: FloatArray
+    near: bool
+
+    def towards(self, j: int, centers: FloatArray) -> tuple[FloatArray, FloatArray | None]:
+        """Photo j's light seen from each centre, (K, 3) unit, and its position or None."""
+        i = self.index[j]
+        if self.near and self.inverse_distances[i] > 0:
+            position = self.mean + self.directions[i] / self.inverse_distances[i]
+            return np.array([normalize(position - c) for c in centers]), position
+        return np.repeat(self.directions[i][None], len(centers), axis=0), None
+
+
+def _source_spread(stack: NDArray, lights: _FittedLights, C: FloatArray, radius: float,
+                   K: NDArray, dist: NDArray | None) -> dict:
     """The light's angular spread (``source_spread_rad``), the image's own edge blur
     (``edge_blur_px``) and the penumbra of the long shadows (``long_shadow_penumbra_px``: at
     the 90th percentile of the edges' sensitivity), from the widths of the shadows' edges at
-    the fitted centres and lights (`ffls.lights.penumbra`)."""
+    the fitted centres and `lights` (`ffls.lights.penumbra`)."""
     from ffls.lights.penumbra import photo_edge_widths, source_spread
 
     n, dd = floor_plane(C, radius)
     widths, sens = [], []
-    for j in photos:
-        position = None
-        lights = np.repeat(L[pj[j]][None], len(C), axis=0)
-        if near and inv[pj[j]] > 0:
-            position = m0 + L[pj[j]] / inv[pj[j]]
-            lights = np.array([normalize(position - c) for c in C])
-        w, g = photo_edge_widths(stack[j], C, radius, lights, n, dd, K, dist, position)
+    for j in lights.photos:
+        towards, position = lights.towards(j, C)
+        w, g = photo_edge_widths(stack[j], C, radius, towards, n, dd, K, dist, position)
         widths.append(w)
         sens.append(g)
     sens_all = np.concatenate(sens)
