@@ -179,6 +179,11 @@ def test_a_candidate_found_inside_or_around_an_outline_that_is_seen_is_that_sphe
     ring, around = (100.0, 94.0, 18.0), (97.0, 106.0, 29.6)
     assert _found_about_its_outline(image, ring, outline)
     assert _found_about_its_outline(image, around, outline)
+    # Or a smaller circle astride its upper rim (28 px, 12.7 px higher, on a 35.4 px sphere:
+    # the grid's hand-held stage at 24 photos, seed 3, rendered on another machine).
+    front = (100.0, 100.0, 35.4)
+    astride = (100.0, 87.3, 28.0)
+    assert _found_about_its_outline(_log_disc((200, 200), front, 2.0), astride, front)
     # No sphere of that size there: a shiny part 29.6 px across (uniform inside, so no outline
     # is seen where a sphere fitted onto the floor's plane would be), and one 18 px across on
     # the plain floor.  Nor is a circle that does not hold the outline's centre.
@@ -186,6 +191,7 @@ def test_a_candidate_found_inside_or_around_an_outline_that_is_seen_is_that_sphe
     assert not _found_about_its_outline(big_part, around, outline)
     assert not _found_about_its_outline(small_part, ring, outline)
     assert not _found_about_its_outline(image, (140.0, 100.0, 29.6), outline)
+    assert not _found_about_its_outline(_log_disc((200, 200), astride, 2.0), astride, front)
 
 
 def directional_camera(rng: np.random.Generator) -> np.ndarray:

@@ -126,7 +126,12 @@ def test_a_hint_a_few_pixels_off_is_refitted_to_the_outline(tmp_path):
     hint = [344.3, 235.6, 36.4]  # the grid's, against the outline (345.53, 237.12, 35.46)
     assert np.allclose(outline_circle(true, truth["sphere_radius"], K, None),
                        (345.53, 237.12, 35.46), atol=0.01)
-    with pytest.raises(ValueError):
-        fit_sphere(maximum, hint, truth["sphere_radius"], K)
+    # From the hint alone eq. (1) finds too few edge points, or (rendered on another machine,
+    # other noise) a dozen, which put the sphere 1.4 m off.
+    try:
+        alone = fit_sphere(maximum, hint, truth["sphere_radius"], K)
+        assert np.linalg.norm(alone.center - true) > 0.02
+    except ValueError:
+        pass
     got = fit_hinted_sphere(maximum, hint, truth["sphere_radius"], K)
     assert np.linalg.norm(got.center - true) < 0.002

@@ -134,10 +134,18 @@ def detect_glossy_spheres(
     silhouettes = {id(r): r["sphere_fit"] for r in fitted}
     judged = False  # whether the refined centres' size and plane tests ran
     found_highlights: dict = {}  # about each starting centre, for every fit below
+    joint_fits: dict = {}  # the joint fit of each set of candidates, by their ids
+
+    def joint_fit(records: list[dict]) -> tuple[NDArray, dict]:
+        key = tuple(id(r) for r in records)
+        if key not in joint_fits:
+            start = np.array([silhouettes[id(r)].center for r in records])
+            joint_fits[key] = refine_glossy_centres(stack, start, radius, K, dist,
+                                                    seen=found_highlights)
+        return joint_fits[key]
+
     while True:
-        start = np.array([silhouettes[id(r)].center for r in fitted])
-        refined, info = refine_glossy_centres(stack, start, radius, K, dist,
-                                              seen=found_highlights)
+        refined, info = joint_fit(fitted)
         for r, c in zip(fitted, refined, strict=True):
             _take_refined(r, c, silhouettes[id(r)], info, radius, K, dist)
         if not coplanar or "refused" in info or len(fitted) < 4:
@@ -179,8 +187,12 @@ def detect_glossy_spheres(
                     f"its highlights are not a glossy sphere's highlights under the light the "
                     f"others reflect (median residual {own:.1f} standard errors, the others' "
                     f"{others:.2f}): a shiny part of the object")
-                _rather_the_odd_one(stack, fitted, fitted[k], silhouettes, radius, K, dist,
-                                    stage_up, found_highlights)
+                rest = [r for r in fitted if r["reason"] is None]
+                if not _agree_without_stray(*joint_fit(rest), rest, radius, K, dist, stage_up):
+                    # Dropping it leaves the rest at odds: another candidate may have pulled
+                    # it off the lights.
+                    _rather_the_odd_one(stack, fitted, fitted[k], silhouettes, radius, K, dist,
+                                        stage_up, found_highlights)
                 fitted = [r for r in fitted if r["reason"] is None]
                 continue
             worst = worst_off_plane(kept, radius, stage_up, EDGE_ERROR_PX,
@@ -246,26 +258,53 @@ STRAY_RMS = 1.0
 STRAY_RATIO = 4.0
 
 
+def _agree(refined: NDArray, info: dict, records: list[dict], radius: float, K: NDArray,
+           dist: NDArray, stage_up) -> bool:
+    """Whether a joint fit of the centres of `records` (`refine_glossy_centres`: `refined`,
+    `info`) was accepted and puts every centre on one plane."""
+    if "refused" in info:
+        return False
+    radii = [_image_radius(c, radius, K, dist) for c in refined]
+    on, _ = coplanar_evidence(refined, radius, radii, [q["score"] for q in records], stage_up,
+                              EDGE_ERROR_PX)
+    return bool(on.all())
+
+
+def _agree_without_stray(refined: NDArray, info: dict, records: list[dict], radius: float,
+                         K: NDArray, dist: NDArray, stage_up) -> bool:
+    """`_agree`, and no candidate's highlights left astray (`_stray_highlights`).
+
+    Why: the odd-one-out check (`_rather_the_odd_one`) after a candidate's stray highlights
+    costs a full refit without each candidate (2.4 times the detection on the grid's 12
+    hand-held photos, seed 3, where a 13.8 px shiny part of the object was the fifth); when
+    the rest, fitted without the stray one, agree, no other candidate pulled it."""
+    return (_agree(refined, info, records, radius, K, dist, stage_up)
+            and _stray_highlights(info) is None)
+
+
 def _found_about_its_outline(logmax: NDArray, found: Sequence[float], outline: Sequence[float]
                              ) -> bool:
     """Whether a candidate's circle `found` (u, v, r pixels) is a misfit of the `outline` a
     sphere of radius R has at its fitted centre, and that outline is seen in the log-maximum
     image (`ffls.lights.glossy_detect.edge_support`): either `found` lies inside the outline
     and the outline's support is at least `EDGE_SHARE` of the found circle's (an inner ring),
-    or `found` is the larger, holds the outline's centre, and the outline is seen at least as
-    well as it (a circle around the outline).
+    or either circle holds the other's centre and the outline is seen at least as well as the
+    found circle (a circle around the outline, or one astride its rim).
 
     Why: under a hand-held lamp or an area light at 2 m, chrome spheres of the grid's glossy
     stage (24 photos) were found at their inner ring (19.7 px on a 24.9 px sphere) or at a
     circle about them, taking in their reflection of the floor below (29.6 px, 6.5 px
     towards the floor, on a 25.4 px sphere); the highlights and shadows put them right
     (outlines seen in 76–99 % of the directions, the found circles in 54–64 %), and the size
-    test dropped them.  A shiny part smaller than a sphere, fitted onto the floor's plane,
-    lies inside the outline too, but no outline is seen about it there (the floor); one
-    larger than a sphere so fitted has its outline seen, its inside rather not; one of the
-    object, where the object's outline may be seen, is fitted off the spheres' plane (27
-    radii; the caller asks for the plane first), or leaves its highlights off the others'
-    lights (`_stray_highlights`, which the caller asks next)."""
+    test dropped them.  Rendered again on another machine (other noise), a front chrome
+    sphere of the hand-held stage (24 photos, seed 3; 34.2 px) was found at a circle astride
+    its upper rim (28.0 px, 12.7 px above), its outline seen in 83 % of the directions
+    against 72 %, and the capture lost it (4.9°).  A shiny part smaller than a sphere,
+    fitted onto the floor's plane, lies inside the outline too, but no outline is seen about
+    it there (the floor); one larger than a sphere so fitted has its outline seen, its inside
+    rather not; one of the object, where the object's outline may be seen, is fitted off the
+    spheres' plane (27 radii; the caller asks for the plane first), or leaves its highlights
+    off the others' lights (`_stray_highlights`, which the caller asks next)."""
     from ffls.lights.glossy_detect import EDGE_SHARE, edge_support
 
     fu, fv, fr = (float(x) for x in found)
@@ -273,7 +312,8 @@ def _found_about_its_outline(logmax: NDArray, found: Sequence[float], outline: S
     offset = float(np.hypot(fu - ou, fv - ov))
     if fr < orr and offset + fr <= orr + 1.5:
         return edge_support(logmax, outline) >= EDGE_SHARE * edge_support(logmax, found)
-    if fr > orr and offset < fr:
+    if offset < max(fr, orr):
+        # One holds the other's centre: most of their discs are shared.
         return edge_support(logmax, outline) >= edge_support(logmax, found)
     return False
 
@@ -287,7 +327,8 @@ def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhoue
     if len(fitted) < 5:
         return
     odd = _odd_one_out(stack, fitted, silhouettes, radius, K, dist, stage_up, seen)
-    if odd is None or odd[0] is worst:
+    if odd is None or odd[0] is worst or odd[2]:
+        # An odd one on the others' plane has no evidence against it: `worst` stays dropped.
         return
     worst["reason"] = None
     odd[0]["reason"] = off_plane_reason(
@@ -297,10 +338,11 @@ def _rather_the_odd_one(stack: NDArray, fitted: list[dict], worst: dict, silhoue
 
 def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: float,
                  K: NDArray, dist: NDArray, stage_up, seen: dict | None = None
-                 ) -> tuple[dict, float] | None:
+                 ) -> tuple[dict, float, bool] | None:
     """The candidate without which the others' centres fit the highlights and shadows and lie
     on one plane, with the least residual: (its record, its distance off their plane in radii,
-    from the joint fit's centre); None when no such set is found.
+    from the joint fit's centre, and whether that is within the plane test's tolerance); None
+    when no such set is found.
 
     Why: a shiny ball of the object on a post 2 R high, fitted with four real spheres, left a
     real sphere 4.3 R off the plane and itself nearer; dropped as the farthest, the real
@@ -319,12 +361,7 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
         # photos (seed 0), and that sphere was dropped.
         refined, info = refine_glossy_centres(stack, start, radius, K, dist,
                                               measure_light=False, seen=seen)
-        if "refused" in info:
-            continue
-        radii = [_image_radius(c, radius, K, dist) for c in refined]
-        on, _ = coplanar_evidence(refined, radius, radii, [q["score"] for q in rest], stage_up,
-                                  EDGE_ERROR_PX)
-        if not on.all():
+        if not _agree(refined, info, rest, radius, K, dist, stage_up):
             continue
         if best is None or info["highlight_rms"] < best[0]:
             best = (info["highlight_rms"], r, refined)
@@ -335,7 +372,13 @@ def _odd_one_out(stack: NDArray, fitted: list[dict], silhouettes: dict, radius: 
     if plane is None:
         return None
     m, n = plane
-    return r, float(abs(n @ (np.asarray(r["sphere_fit"].center) - m)) / radius)
+    centre = np.asarray(r["sphere_fit"].center, dtype=np.float64)
+    # Why the tolerance: with a lighter refit (one fit each), the set without a real sphere
+    # won on 24 hand-held photos (seed 0), and that sphere, "0.0 radii off", was dropped.
+    every = [*refined, centre]
+    on, _ = coplanar_evidence(every, radius, [_image_radius(c, radius, K, dist) for c in every],
+                              None, stage_up, EDGE_ERROR_PX)
+    return r, float(abs(n @ (centre - m)) / radius), bool(on.all())
 
 
 def _image_radius(center: ArrayLike, radius: float, K: NDArray, dist: NDArray) -> float:
