@@ -337,3 +337,32 @@ def test_a_grazing_lights_shadows_fix_it_where_its_highlights_do_not(near):
     assert max(errs) < 0.1
     if not near:
         assert max(highlight_errs) > 0.1  # the case the shadows are for
+
+
+def test_a_highlights_stated_error_follows_its_error_from_the_centre_to_the_rim():
+    # At the true centres, 24 distant lights up to 80° from the zenith: the highlights'
+    # errors over their stated errors (`highlight_sigma`, which scales as 1/(r cos θ_v)) have
+    # the same RMS where the highlight faces the camera (cos θ_v ≥ 0.9) as half-way to the
+    # rim (0.45–0.75).  The 1/cos³ θ_v law it stated before the lobe fit made the second a
+    # quarter to a half of the first: the rim's highlights weighed 5–16 times too little.
+    R, K, C = SCENE.radius, SCENE.K, SCENE.centers_camera
+    cos_v, z = [], []
+    for light in spread_lights(24, seed=2, theta_max=80.0):
+        image = luminance(render(SCENE, light, ss=3).astype(np.float64))
+        true = SCENE.stage.directions_to_camera(np.asarray(light["direction"])[None])[0]
+        for c in C:
+            sp = glossy_pixels(c, R, K, None, image.shape)
+            y = image[sp.rows, sp.cols]
+            found = highlight_candidates(y, np.zeros(len(y), bool), sp, c, R, K)
+            if not found:
+                continue
+            h = found[0]
+            cv = float(h.normal @ h.view)
+            sigma = highlight_sigma(HIGHLIGHT_SIGMA_PX, K[0, 0] * R / np.linalg.norm(c), cv)
+            cos_v.append(cv)
+            z.append(np.radians(angle_between_deg(h.direction, true)) / sigma)
+    cos_v, z = np.array(cos_v), np.array(z)
+    facing, half_way = cos_v >= 0.9, (cos_v >= 0.45) & (cos_v < 0.75)
+    assert facing.sum() >= 20 and half_way.sum() >= 20
+    ratio = np.sqrt(np.mean(z[half_way] ** 2) / np.mean(z[facing] ** 2))
+    assert 0.6 < ratio < 1.6, ratio

@@ -26,8 +26,8 @@ The highlight's centre is found to a fraction of a pixel:
 
 Two or more glossy spheres see a near light from different points P: their reflected rays meet at
 the light (`ffls.lights.joint.triangulate`).  The angular standard error of a direction is
-2 σ_px / (r_px (N·V)³), σ_px the highlight centre's error in pixels: a normal error δ/r turns the
-reflected ray by twice as much, and towards the rim the error grows faster (`highlight_sigma`).
+2 σ_px / (r_px N·V), σ_px the highlight centre's error in pixels: a normal error δ/r turns the
+reflected ray by twice as much, and towards the rim a pixel spans more normals (`highlight_sigma`).
 A glossy sphere carries no irradiance (its highlight's brightness depends on its unknown specular
 reflectance and is often clipped).
 
@@ -251,17 +251,22 @@ def highlight_candidates(
 
 def highlight_sigma(center_px_sigma: float, r_px: float, cos_view: float) -> float:
     """Angular standard error (radians) of a highlight's direction on a sphere of image radius
-    `r_px`, the highlight seen at cos θ_v = `cos_view`.
+    `r_px`, the highlight seen at cos θ_v = `cos_view`: 2 σ_px / (r_px cos θ_v).
 
-    A normal error δ/r turns the reflected ray by twice as much: 2 σ_px / r across the view.
-    Towards the rim the lobe is squeezed by cos θ_v in the image and its 3 × 3 pixels mix with
-    what is behind the sphere: measured on the generalisation grid's renders and the analytic
-    stage with the true centres, the error per sphere grows as about 1/cos³ θ_v (0.15° at
-    cos θ_v ≈ 0.9, 0.3–0.5° at 0.65, 0.4–2.6° at 0.4–0.45), not as the 1/cos θ_v of
-    foreshortening alone.
+    A normal error δ/r turns the reflected ray by twice as much: 2 σ_px / r across the view;
+    towards the rim a pixel spans 1/cos θ_v as much of the sphere's normals.
+
+    Why not faster: with the highlight centred by its quadric's vertex, the error per sphere
+    grew as about 1/cos³ θ_v towards the rim, which this said until stop 20.  The lobe
+    fit (`ffls.lights.highlight_lobe`, stop 15) took the rim's excess away: over the 839
+    highlights of the grid's 24-photo glossy stages under near lights (hand-held, area; seeds
+    0–4; the centres as fitted), the error fits r^-1.3 cos^-0.8 θ_v, and the ray error's
+    RMS over its 1/(r cos θ_v) is flat across cos θ_v within ±15 % where 1/(r cos³ θ_v) moves
+    it six-fold: a highlight at cos θ_v = 0.45 was weighed 20 times too little against one
+    facing the camera.
     """
     cv = max(float(cos_view), 0.05)
-    return 2.0 * center_px_sigma / max(r_px * cv**3, 1e-300)
+    return 2.0 * center_px_sigma / max(r_px * cv, 1e-300)
 
 
 # Unsaturated highlights of at most this many pixels above half their peak take their centre

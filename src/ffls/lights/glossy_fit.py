@@ -467,6 +467,29 @@ class PhotoLight:
     refused: str | None = None
 
 
+def _highlights_meet(highlights: Sequence[tuple[int, FloatArray, float]], centers: NDArray,
+                     radius: float) -> FloatArray | None:
+    """Where the highlights' reflected rays meet (camera frame; weighted by 1/σ²,
+    `ffls.lights.joint.triangulate`), or None (fewer than two, near-parallel, or behind).
+
+    Why: a near light's fit started from the highlights' mean direction at a guessed distance
+    (a quarter of the farthest allowed) found a wrong minimum for a lamp 12° above the floor
+    on the tests' analytic stage (1.5° off, 18 % too far, its shadows mostly unmatched) once
+    the rim's highlights weighed as their error says (`ffls.lights.glossy.highlight_sigma`)."""
+    from ffls.lights.joint import triangulate
+
+    if len(highlights) < 2:
+        return None
+    origins, dirs = [], []
+    for k, ray, _ in highlights:
+        d, _, Q = reflect_camera_rays(np.asarray(ray, dtype=np.float64)[None], centers[k], radius)
+        origins.append(Q[0])
+        dirs.append(d[0])
+    w = np.array([1.0 / max(float(sig), 1e-9) ** 2 for _, _, sig in highlights])
+    X = triangulate(np.array(origins), np.array(dirs), w)
+    return None if X is None or not np.all(np.isfinite(X)) else X
+
+
 def fit_photo_light(
     read_luminance: Callable[[Sequence[Sequence[float]]], NDArray],
     centers: ArrayLike, radius: float, K: ArrayLike, distortion: ArrayLike | None,
@@ -478,7 +501,7 @@ def fit_photo_light(
     the centres held (`fit_glossy_centres` with one photo and no centre unknown).
 
     A highlight near a sphere's rim fixes the light poorly (its stated error grows as
-    1/(N·V)³, `ffls.lights.glossy.highlight_sigma`), and a light low over the floor puts every
+    1/(N·V), `ffls.lights.glossy.highlight_sigma`), and a light low over the floor puts every
     highlight there — while its shadows, long on the floor, fix it best.  On 24 photos of the
     generalisation grid's hand-held glossy stage the highlights' light of a lamp 14° above the
     floor was 0.99° off; the centres' fit, which uses both, had it 0.17° off.
@@ -518,6 +541,8 @@ def fit_photo_light(
     m = C.mean(axis=0)
     near = near or position is not None
     s_max = 0.5 / max(float(np.max(np.linalg.norm(C - m, axis=1))), 1e-9)
+    if position is None and near:
+        position = _highlights_meet(highlights, C, radius)
     if position is not None:
         L0 = normalize(np.asarray(position, dtype=np.float64) - m)
         s0 = min(1.0 / float(np.linalg.norm(np.asarray(position) - m)), s_max)
