@@ -19,8 +19,9 @@ from dataclasses import asdict, dataclass
 # 8: the stage plane from the silhouettes' depths of all photos at once, blur-corrected;
 # 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels;
 # 10: glossy centres of a mixed set from the matte spheres' lights; 11: glossy photos' lights
-# from their highlights and their sharp shadow edges (`ffls.lights.penumbra`)
-LIGHTS_VERSION = 11
+# from their highlights and their sharp shadow edges (`ffls.lights.penumbra`); 12: a glossy
+# highlight's error as 1/(r cos θ_v) (`ffls.lights.glossy.highlight_sigma`)
+LIGHTS_VERSION = 12
 
 
 @dataclass(frozen=True)
