@@ -71,8 +71,9 @@ FloatArray = NDArray[np.float64]
 
 # 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce;
 # 8: glossy spheres found without hints, sub-pixel peaks of small highlights;
-# 9: refine_circle iterates to convergence
-SPHERES_VERSION = 10
+# 9: refine_circle iterates to convergence; 10: limb depths; 11: glossy centres fitted with
+# the highlights' errors as 1/(r cos θ_v), a chrome sphere found astride its rim kept
+SPHERES_VERSION = 11
 
 
 # --------------------------------------------------------------------------------------------
