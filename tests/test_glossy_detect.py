@@ -13,10 +13,11 @@ from ffls.display import luminance
 from ffls.imaging.codec import read_exr
 from ffls.lights.driver import estimate_capture_lights
 from ffls.lights.glossy import glossy_pixels, highlight_candidates, highlight_sigma
-from ffls.lights.glossy_detect import choose_by_reflection, reflected_at_peaks
+from ffls.lights.glossy_detect import choose_by_reflection, log_max_image, reflected_at_peaks
 from ffls.lights.glossy_fit import HIGHLIGHT_SIGMA_PX, fit_photo_light, refine_glossy_centres
-from ffls.lights.glossy_spheres import _found_about_its_outline
+from ffls.lights.glossy_spheres import _found_about_its_outline, _second_start
 from ffls.lights.silhouette import outline_circle
+from ffls.lights.spheres import Sphere
 from sphere_scene import Scene, directional, render, spread_lights, write_capture
 
 # Four black glossy spheres (albedo 3 %, a sharp Phong lobe) on a grey floor: dark discs whose
@@ -366,3 +367,29 @@ def test_a_highlights_stated_error_follows_its_error_from_the_centre_to_the_rim(
     assert facing.sum() >= 20 and half_way.sum() >= 20
     ratio = np.sqrt(np.mean(z[half_way] ** 2) / np.mean(z[facing] ** 2))
     assert 0.6 < ratio < 1.6, ratio
+
+
+def test_a_sphere_dropped_by_a_fit_that_did_not_converge_is_fitted_again_on_the_plane(capture):
+    # Three spheres refined, the fourth started 7 px across and 4 cm too deep (a chrome
+    # sphere found with its reflection of the floor took the grid's joint fit of four to a
+    # wrong minimum, and the plane that fit gave it dropped it): started on the three's plane
+    # along its line of sight, it is fitted with them and is a sphere again, at its centre.
+    # (A shiny ball 2 R above the table so started is refused: the shiny-parts test.)
+    _, _, stack = capture
+    R, K, true = SCENE.radius, SCENE.K, SCENE.centers_camera
+
+    def record(center: np.ndarray, reason: str | None = None) -> dict:
+        circle = [float(x) for x in outline_circle(center, R, K, None)]
+        return {"circle_px": circle, "score": 1.0, "reason": reason,
+                "sphere_fit": Sphere(center, R, np.array(circle), np.nan, 0)}
+
+    kept = [record(c) for c in true[:3]]
+    uv = rays_to_pixels(true[3][None], K)[0] + np.array([5.0, -5.0])
+    off = pixels_to_rays(uv[None], K)[0] * (np.linalg.norm(true[3]) + 0.04)
+    dropped = record(off, "its centre (...) is 1.3 radii off the plane of the other spheres")
+    assert _second_start(stack, dropped, kept, dropped["sphere_fit"], log_max_image(stack), R,
+                         K, np.zeros(5), None)
+    assert dropped["reason"] is None
+    assert np.linalg.norm(np.asarray(dropped["center_camera"]) - true[3]) < 1e-3
+    for r, c in zip(kept, true[:3], strict=True):
+        assert np.linalg.norm(np.asarray(r["center_camera"]) - c) < 1e-3

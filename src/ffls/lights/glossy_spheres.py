@@ -133,6 +133,7 @@ def detect_glossy_spheres(
     fitted = [r for r in every if r["reason"] is None]
     silhouettes = {id(r): r["sphere_fit"] for r in fitted}
     judged = False  # whether the refined centres' size and plane tests ran
+    unconverged: list[dict] = []  # dropped off the plane of a fit that left every sphere off
     found_highlights: dict = {}  # about each starting centre, for every fit below
     joint_fits: dict = {}  # the joint fit of each set of candidates, by their ids
 
@@ -160,21 +161,7 @@ def detect_glossy_spheres(
             [r["sphere_fit"].circle_px[2] for r in fitted], [r["score"] for r in fitted],
             stage_up, EDGE_ERROR_PX)
         for r, flat in zip(fitted, on_plane, strict=True):
-            seen = float(r["circle_px"][2])
-            there = float(r["sphere_fit"].circle_px[2])
-            if abs(there - seen) > GLOSSY_SIZE_SHARE * there and flat and _found_about_its_outline(
-                    logmax, r["circle_px"], r["sphere_fit"].circle_px):
-                # A chrome sphere found at the ring where it mirrors the dark room, or about
-                # its outline and its reflection of the floor (under near lights no one
-                # direction tells them from the outline, `choose_by_reflection`): the sphere
-                # is where the fit puts it, its outline is seen there.
-                r["found_at_px"], r["circle_px"] = r["circle_px"], [
-                    float(x) for x in r["sphere_fit"].circle_px]
-                continue
-            if abs(there - seen) > GLOSSY_SIZE_SHARE * there:
-                r["reason"] = (f"its disc ({seen:.1f} px) is not the size of a sphere of radius "
-                               f"{radius:g} where the highlights and shadows put it "
-                               f"({there:.1f} px): a shiny part of another size")
+            r["reason"] = _size_verdict(r, logmax, radius, bool(flat))
         kept = [r for r in fitted if r["reason"] is None]
         if len(kept) == len(fitted):
             judged = True
@@ -201,10 +188,19 @@ def detect_glossy_spheres(
                 break
             _rather_the_odd_one(stack, kept, worst, silhouettes, radius, K, dist, stage_up,
                                 found_highlights)
+            if info["highlight_rms"] > STRAY_RMS:
+                # The fit left every sphere's highlights off: its plane is no evidence.
+                unconverged += [r for r in kept if r["reason"] is not None]
             kept = [r for r in kept if r["reason"] is None]
         if len(kept) < 3:
             break
         fitted = kept
+    kept = [r for r in fitted if r["reason"] is None]
+    for r in unconverged:
+        if coplanar and len(kept) >= 3 and _second_start(
+                stack, r, kept, silhouettes[id(r)], logmax, radius, K, dist, stage_up,
+                found_highlights):
+            kept.append(r)
     for r in on_trial:
         if not judged and r["reason"] is None:
             # No refined evidence cleared it: eq. (1)'s verdict stands, and its centre.
@@ -216,6 +212,63 @@ def detect_glossy_spheres(
         r.pop("eq1_fit", None)
     return assemble_spheres(cands, logmax.shape, K, dist, False, stage_origin, stage_up,
                             np.asarray(logmax, dtype=np.float32))
+
+
+def _size_verdict(record: dict, logmax: NDArray, radius: float, on_plane: bool) -> str | None:
+    """Why a candidate refined by the highlights and shadows is not a sphere of `radius` by its
+    size (its disc against the outline a sphere has at the fitted centre), or None.  A chrome
+    sphere found at the ring where it mirrors the dark room, or about its outline and its
+    reflection of the floor (under near lights no one direction tells them from the outline,
+    `choose_by_reflection`), on the plane, is where the fit puts it when its outline is seen
+    there (`_found_about_its_outline`): its ``"circle_px"`` becomes that outline, the circle
+    found is kept in ``"found_at_px"``."""
+    seen = float(record["circle_px"][2])
+    outline = record["sphere_fit"].circle_px
+    there = float(outline[2])
+    if abs(there - seen) <= GLOSSY_SIZE_SHARE * there:
+        return None
+    if on_plane and _found_about_its_outline(logmax, record["circle_px"], outline):
+        record["found_at_px"], record["circle_px"] = record["circle_px"], [
+            float(x) for x in outline]
+        return None
+    return (f"its disc ({seen:.1f} px) is not the size of a sphere of radius {radius:g} where "
+            f"the highlights and shadows put it ({there:.1f} px): a shiny part of another size")
+
+
+def _second_start(stack: NDArray, dropped: dict, kept: list[dict], silhouette: Sphere,
+                  logmax: NDArray, radius: float, K: NDArray, dist: NDArray, stage_up,
+                  seen: dict | None = None) -> bool:
+    """Fit `dropped` again with the `kept` spheres (three or more, refined), started on their
+    plane along its line of sight and they at their refined centres; when that fit agrees
+    (`_agree_without_stray`) and its size is a sphere's (`_size_verdict`), every record takes
+    its centre and `dropped` is a sphere again (True).
+
+    Why: a candidate started from a circle 6.7 px off (a back chrome sphere found with its
+    reflection of the floor: the grid's distant glossy stage, 24 photos, seed 3, rendered on
+    this machine) took the joint fit of four to a wrong minimum — every outline 2–5 px too
+    large, the highlights 1.8–3.2 standard errors off, where a fit that converged leaves
+    them 0.1 — and was dropped for the plane that fit gave it (1.3 radii off); the other
+    three, fitted alone, met at 0.12."""
+    from ffls.lights.glossy_fit import refine_glossy_centres
+
+    plane = _plane_of([r["sphere_fit"].center for r in kept])
+    there = None if plane is None else _onto_plane(silhouette.center, *plane)
+    if there is None:
+        return False
+    records = [*kept, dropped]
+    start = np.array([*[r["sphere_fit"].center for r in kept], there])
+    refined, info = refine_glossy_centres(stack, start, radius, K, dist, seen=seen)
+    if not _agree_without_stray(refined, info, records, radius, K, dist, stage_up):
+        return False
+    trial = dict(dropped)
+    _take_refined(trial, refined[-1], silhouette, info, radius, K, dist)
+    if _size_verdict(trial, logmax, radius, True) is not None:
+        return False
+    for r, c in zip(kept, refined[:-1], strict=True):
+        _take_refined(r, c, r["sphere_fit"], info, radius, K, dist)
+    dropped.update(trial, reason=None)
+    dropped.pop("plane_distance_radii", None)
+    return True
 
 
 def _take_refined(record: dict, center: ArrayLike, silhouette: Sphere, info: dict,
