@@ -182,3 +182,37 @@ def test_tangent_basis_completes_a_right_handed_frame():
     np.testing.assert_allclose([e1, e2], [[0, 1, 0], [-1, 0, 0]], atol=1e-15)
     e1, e2 = cv.tangent_basis([1.0, 0.0, 0.0])
     np.testing.assert_allclose([e1, e2], [[0, 0, 1], [0, -1, 0]], atol=1e-15)
+
+
+def test_stage_plane_weights_leave_a_badly_measured_centre_out_of_the_plane():
+    """Five centres on a plane, one pushed 12 mm along its line of sight (a far, small
+    sphere's depth): unweighted, the plane tilts by tenths of a degree; weighted by the
+    inverse variances, by what the weight lets through.  Equal weights are the default; bad
+    weights are refused."""
+    rng = np.random.default_rng(3)
+    local = np.array([[0.25, 0.3, 0], [-0.25, 0.3, 0], [-0.25, -0.1, 0], [0.25, -0.1, 0],
+                      [0.0, -0.1, 0.0]])
+    tilt = np.radians(-45)
+    R = np.array([[1, 0, 0], [0, np.cos(tilt), -np.sin(tilt)], [0, np.sin(tilt), np.cos(tilt)]])
+    centres = local @ R.T + [0.0, 0.05, 0.9]
+    true_z = cv.stage_frame_from_spheres(centres).axes_camera[2]
+    pushed = centres.copy()
+    pushed[0] *= 1 + 0.012 / np.linalg.norm(pushed[0])
+    flat = cv.stage_frame_from_spheres(pushed)
+    tilt_flat = cv.angle_between_deg(flat.axes_camera[2], true_z)
+    assert tilt_flat > 0.3
+    w = np.array([0.01, 1.0, 1.0, 1.0, 1.0])
+    weighted = cv.stage_frame_from_spheres(pushed, weights=w)
+    # A hundredth of the others' weight: a few hundredths of the tilt.
+    assert cv.angle_between_deg(weighted.axes_camera[2], true_z) < 0.05 * tilt_flat
+    # The scene centre stays the plain mean; equal weights are the unweighted plane.
+    np.testing.assert_allclose(weighted.origin_camera, pushed.mean(axis=0))
+    same = cv.stage_frame_from_spheres(pushed, weights=np.full(5, 3.0))
+    np.testing.assert_allclose(same.axes_camera, flat.axes_camera, atol=1e-12)
+    noisy = centres + rng.normal(scale=1e-4, size=centres.shape)
+    assert cv.angle_between_deg(
+        cv.stage_frame_from_spheres(noisy, weights=rng.uniform(0.5, 1, 5)).axes_camera[2],
+        true_z) < 0.05
+    for bad in ([1.0, 1.0], [1.0, -1.0, 1.0, 1.0, 1.0], [np.nan] * 5, [0.0] * 5):
+        with pytest.raises(ValueError):
+            cv.stage_frame_from_spheres(pushed, weights=bad)

@@ -160,7 +160,8 @@ def test_the_plane_weighs_the_shading_s_depth_by_how_far_the_silhouettes_disagre
     z = np.linalg.norm(centres, axis=1)
 
     def spheres(limb_offsets, se=2e-4, rms=0.01):
-        out = [Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100,
+        # Calibrated spheres (eq. (1)'s centre kept beside the shading's, here the same).
+        out = [Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100, silhouette_center=c,
                       limb_depth=None if d is None else (float(zk + d), se))
                for c, zk, d in zip(centres, z, limb_offsets, strict=True)]
         return out, [rms] * len(out)
@@ -170,7 +171,7 @@ def test_the_plane_weighs_the_shading_s_depth_by_how_far_the_silhouettes_disagre
     # The shading puts sphere 2 6 mm too far; the silhouettes have it right.
     pulled = centres.copy()
     pulled[2] *= (z[2] + 0.006) / z[2]
-    fixed = frame_centers([Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100,
+    fixed = frame_centers([Sphere(c, 0.02, (0.0, 0.0, 12.0), 0.1, 100, silhouette_center=c,
                                   limb_depth=(float(zk), 2e-4))
                            for c, zk in zip(pulled, z, strict=True)], [0.01] * 4)
     # To the silhouettes' depths, at the shading's common level (an offset does not tilt).
@@ -183,7 +184,8 @@ def test_the_plane_weighs_the_shading_s_depth_by_how_far_the_silhouettes_disagre
     agree = frame_centers(*spheres(list(rng.normal(0, 2e-4, 4))))
     np.testing.assert_allclose(np.linalg.norm(agree, axis=1), z, atol=2e-4)
     missing = spheres([0.0, 0.0, 0.0, None])[0]
-    missing[2] = Sphere(pulled[2], 0.02, (0.0, 0.0, 12.0), 0.1, 100, limb_depth=(z[2], 2e-4))
+    missing[2] = Sphere(pulled[2], 0.02, (0.0, 0.0, 12.0), 0.1, 100,
+                        silhouette_center=pulled[2], limb_depth=(z[2], 2e-4))
     np.testing.assert_allclose(frame_centers(missing, [0.01] * 4)[2], pulled[2], atol=1e-12)
 
 
@@ -248,3 +250,25 @@ def test_the_stage_plane_takes_the_silhouettes_depths_whatever_the_shading_s_sta
     # The shading's depths agree with them as well as their own error says: the plane keeps
     # the shading's, as exact as the model is here.
     assert tilt(exact.stage.axes_camera[2]) < 0.05
+
+
+def test_an_uncalibrated_centre_weighs_in_the_plane_by_its_silhouette_s_depth_error():
+    """A sphere the calibration did not refine (no ``silhouette_center``: its centre is
+    eq. (1)'s) has the silhouette's depth error z σᵣ / r, not the share of its radius a
+    calibrated centre is given: a 5 px sphere 1.2 m away weighs a fraction of a 12 px one's
+    in the plane (`frame_weights`), and its depth keeps eq. (1)'s."""
+    from ffls.lights.spheres import frame_centers_and_variances, frame_weights
+
+    far = np.array([0.0, -0.3, 1.2])
+    near = [np.array([0.2, 0.1, 0.5]), np.array([-0.2, 0.1, 0.5]), np.array([0.0, 0.15, 0.45])]
+    spheres = ([Sphere(far, 0.015, (0.0, 0.0, 5.0), 0.09, 120)]
+               + [Sphere(c, 0.015, (0.0, 0.0, 12.0), 0.06, 300, silhouette_center=c)
+                  for c in near])
+    rms = [0.02, 0.013, 0.013, 0.013]
+    centers, var = frame_centers_and_variances(spheres, rms)
+    np.testing.assert_allclose(centers[0], far, atol=1e-12)
+    sigma_sil = np.linalg.norm(far) * 0.09 / np.sqrt(120) / 5.0
+    assert np.sqrt(var[0]) == pytest.approx(sigma_sil, rel=1e-9)  # 2.0 mm, not 0.3 mm
+    w = frame_weights(spheres, rms)
+    assert w.max() == 1.0 and w[0] < 0.1 * w[1:].min()
+    np.testing.assert_allclose(frame_centers(spheres, rms), centers)

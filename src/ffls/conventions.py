@@ -305,6 +305,7 @@ def stage_frame_from_spheres(
     centers_camera: ArrayLike,
     origin_camera: ArrayLike | None = None,
     up_camera: ArrayLike | None = None,
+    weights: ArrayLike | None = None,
 ) -> StageFrame:
     """Build the stage frame from the sphere centres (see module docstring).
 
@@ -314,6 +315,10 @@ def stage_frame_from_spheres(
     origin_camera : (3,) array_like, optional — manifest override of the scene centre.
     up_camera : (3,) array_like, optional — manifest ``up``; used for z when K < 3 (or the
         centres are collinear), and to break the tie when the plane contains the camera.
+    weights : (K,) array_like, optional — each centre's weight in the plane's fit (the
+        inverse variance of its distance from the plane): the plane through the weighted
+        mean minimising the weighted sum of squared distances.  Default: equal.  The scene
+        centre stays the plain mean.
 
     Returns
     -------
@@ -324,7 +329,13 @@ def stage_frame_from_spheres(
     fallback_up = normalize(CAMERA_IMAGE_UP if up_camera is None else np.asarray(up_camera, float))
     z = fallback_up
     if len(centers) >= 3:
-        centred = centers - centers.mean(axis=0)
+        w = (np.ones(len(centers)) if weights is None
+             else np.asarray(weights, dtype=np.float64).reshape(-1))
+        if w.shape != (len(centers),) or not np.all(np.isfinite(w)) or np.any(w < 0) \
+                or not w.sum() > 0:
+            raise ValueError("stage plane weights must be K finite non-negative numbers")
+        mean = (w[:, None] * centers).sum(axis=0) / w.sum()
+        centred = np.sqrt(w)[:, None] * (centers - mean)
         _, s, vt = np.linalg.svd(centred, full_matrices=True)
         # Collinear centres leave the plane undetermined: keep the fallback up.
         if s[1] > 1e-9 * max(s[0], 1e-300):

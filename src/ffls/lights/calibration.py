@@ -39,6 +39,7 @@ from ffls.lights.spheres import (
     Sphere,
     SpheresResult,
     frame_centers,
+    frame_weights,
 )
 from ffls.progress import ProgressCallback
 
@@ -526,13 +527,15 @@ def glossy_centres_by_matte_lights(
 
 def calibrated_stage(spheres: Sequence[Sphere], relative_rms: Sequence[float | None],
                      origin: NDArray | None, up: NDArray | None) -> StageFrame:
-    """The stage frame of calibrated spheres: the plane's normal from `frame_centers`, the
-    scene centre from the calibrated centres (a near light's direction is taken from it:
-    silhouette depths moved it by millimetres, and the hand-held directions by 0.15°), unless
-    ``[stage]`` gives `origin` or `up` (camera frame)."""
+    """The stage frame of calibrated spheres: the plane's normal from `frame_centers`, each
+    centre weighed by the inverse variance of its depth (`frame_weights`), the scene centre
+    from the calibrated centres (a near light's direction is taken from it: silhouette depths
+    moved it by millimetres, and the hand-held directions by 0.15°), unless ``[stage]`` gives
+    `origin` or `up` (camera frame)."""
     centers = np.array([x.center for x in spheres])
     return stage_frame_from_spheres(frame_centers(spheres, relative_rms),
-                                    centers.mean(axis=0) if origin is None else origin, up)
+                                    centers.mean(axis=0) if origin is None else origin, up,
+                                    frame_weights(spheres, relative_rms))
 
 
 def light_towards(entry, center: NDArray) -> NDArray | None:

@@ -451,7 +451,7 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     """
     from ffls.conventions import pixels_to_rays, stage_frame_from_spheres
     from ffls.lights.floor import consensus_normal, floor_lights, floor_points, pixel_normals
-    from ffls.lights.spheres import frame_centers
+    from ffls.lights.spheres import frame_centers, frame_weights
 
     pixels = fit_pixels(spheres, params)
     rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
@@ -505,7 +505,8 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
             return spheres
         normal = floor.normal
     stage = stage_frame_from_spheres(frame_centers(spheres.spheres),
-                                     centre if origin is None else origin, floor.normal)
+                                     centre if origin is None else origin, floor.normal,
+                                     frame_weights(spheres.spheres))
     out = replace(spheres, stage=stage, up_known=True)
     out.calibration = {**(spheres.calibration or {}), "floor": {
         "normal_camera": [float(v) for v in floor.normal], "support": floor.support,

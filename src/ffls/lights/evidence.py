@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ffls.conventions import normalize, stage_frame_from_spheres
-from ffls.lights.spheres import SpheresResult, frame_centers, plane_defined
+from ffls.lights.spheres import SpheresResult, frame_centers, frame_weights, plane_defined
 
 FloatArray = NDArray[np.float64]
 
@@ -207,7 +207,7 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
     centers = np.array([s.center for s in spheres])
     stage = stage_frame_from_spheres(frame_centers(spheres),
                                      centers.mean(axis=0) if stage_origin is None
-                                     else stage_origin, stage_up)
+                                     else stage_origin, stage_up, frame_weights(spheres))
     return SpheresResult(spheres, stage, tuple(shape), K, dist, hinted=hinted,
                          percentile=percentile,
                          up_known=stage_up is not None or plane_defined(centers),

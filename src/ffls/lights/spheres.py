@@ -72,8 +72,9 @@ FloatArray = NDArray[np.float64]
 # 5: candidates, evidence; 6: blob candidates, size range, lattice; 7: second-order bounce;
 # 8: glossy spheres found without hints, sub-pixel peaks of small highlights;
 # 9: refine_circle iterates to convergence; 10: limb depths; 11: glossy centres fitted with
-# the highlights' errors as 1/(r cos θ_v), a chrome sphere found astride its rim kept
-SPHERES_VERSION = 11
+# the highlights' errors as 1/(r cos θ_v), a chrome sphere found astride its rim kept;
+# 12: the stage plane weighted by each centre's depth variance
+SPHERES_VERSION = 12
 
 
 # --------------------------------------------------------------------------------------------
@@ -294,7 +295,28 @@ class SpheresResult:
 
 def frame_centers(spheres: Sequence[Sphere],
                   relative_rms: Sequence[float | None] | None = None) -> FloatArray:
-    """(K, 3) the centres the stage frame's plane is fitted to, camera frame.
+    """(K, 3) the centres the stage frame's plane is fitted to, camera frame
+    (`frame_centers_and_variances` without the variances)."""
+    return frame_centers_and_variances(spheres, relative_rms)[0]
+
+
+def frame_weights(spheres: Sequence[Sphere],
+                  relative_rms: Sequence[float | None] | None = None) -> FloatArray:
+    """(K,) the weights of the centres in the stage plane's fit: the inverse variances of
+    their depths (`frame_centers_and_variances`), largest 1.  The depth is what a centre
+    knows least (a 5 px sphere's by a factor of ten), and an unweighted plane lets the
+    worst-measured sphere tilt it: on issue 10's stage B (seed 3, 24 photos) a far 5 px
+    sphere 12.5 mm too deep tilted five centres' plane by 0.42°."""
+    var = frame_centers_and_variances(spheres, relative_rms)[1]
+    w = 1.0 / var
+    return w / w.max()
+
+
+def frame_centers_and_variances(spheres: Sequence[Sphere],
+                                relative_rms: Sequence[float | None] | None = None
+                                ) -> tuple[FloatArray, FloatArray]:
+    """(K, 3) the centres the stage frame's plane is fitted to, camera frame, and (K,) the
+    variances of their depths (capture units²).
 
     The shading pins a centre across the line of sight far better than the silhouette, but
     its depth less surely: interreflections the model lacks pull it by millimetres, and the
@@ -321,6 +343,12 @@ def frame_centers(spheres: Sequence[Sphere],
 
     Parameters
     ----------
+    A sphere whose centre the calibration did not refine (``silhouette_center`` None: the
+    shading's refinement failed, or none was run) has eq. (1)'s depth, with the silhouette's
+    error — not the share of its radius a calibrated centre is given.
+
+    Parameters
+    ----------
     spheres : the spheres (``center`` calibrated, ``silhouette_center`` by eq. (1),
         ``limb_depth`` optional).
     relative_rms : (K,) each sphere's calibration residual, optional.
@@ -331,11 +359,14 @@ def frame_centers(spheres: Sequence[Sphere],
         c = np.asarray(s.center, dtype=np.float64)
         z_cal = float(np.linalg.norm(c))
         sigma_cal = s.radius * (float(rr) if rr is not None and np.isfinite(rr) else 1.0)
+        if s.silhouette_center is None:
+            sigma_own = _silhouette_depth_error(s, z_cal)
+            if sigma_own is not None:
+                sigma_cal = sigma_own
         z, var = z_cal, sigma_cal ** 2
         if s.silhouette_center is not None:
             z_sil = float(np.linalg.norm(np.asarray(s.silhouette_center, dtype=np.float64)))
-            sigma_sil = z_sil * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
-                / max(float(s.circle_px[2]), 1e-9)
+            sigma_sil = _silhouette_depth_error(s, z_sil) or float("nan")
             if np.isfinite(sigma_sil) and sigma_sil > 0 and sigma_cal > 0:
                 w = sigma_sil ** 2 / (sigma_sil ** 2 + sigma_cal ** 2)  # the calibrated weight
                 z = w * z_cal + (1.0 - w) * z_sil
@@ -355,7 +386,18 @@ def frame_centers(spheres: Sequence[Sphere],
         var_shading = var_arr + (tau * per_px) ** 2
         w = se ** 2 / (se ** 2 + var_shading)  # the shading's weight
         depth_arr = w * depth_arr + (1.0 - w) * (z_limb + offset)
-    return np.array(sight) * depth_arr[:, None]
+        var_arr = 1.0 / (1.0 / se ** 2 + 1.0 / var_shading)
+    # A variance of zero (no edge points, no residual) would give one sphere the whole plane.
+    var_arr = np.maximum(var_arr, (1e-6 * depth_arr) ** 2)
+    return np.array(sight) * depth_arr[:, None], var_arr
+
+
+def _silhouette_depth_error(s: Sphere, depth: float) -> float | None:
+    """The standard error of eq. (1)'s depth, δz = z σᵣ / r (σᵣ = edge residual / √edge
+    points, r the image radius), or None when the outline gives none."""
+    sigma = depth * s.edge_residual_px / np.sqrt(max(s.edge_points, 1)) \
+        / max(float(s.circle_px[2]), 1e-9)
+    return float(sigma) if np.isfinite(sigma) and sigma > 0 else None
 
 
 def depth_disagreement(difference: ArrayLike, standard_error: ArrayLike,
