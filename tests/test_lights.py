@@ -21,6 +21,7 @@ from ffls.conventions import (
     normalize,
     rays_to_pixels,
 )
+from ffls.display import luminance
 from ffls.lights.driver import (
     estimate_capture_lights,
     estimate_photo_light,
@@ -556,3 +557,67 @@ def test_a_crescent_too_thin_for_a_large_spheres_lattice_is_read_again_denser(tm
                                    truth["lights"][-1]["direction_camera"])) < 0.5
     first = estimate_photo_light(photos[0], cap, spheres, params, pixels)
     assert first.ok and "re_read_pixels" not in first.extra
+
+
+def test_a_sphere_whose_own_start_led_nowhere_is_fitted_again_from_the_others_light(
+        monkeypatch):
+    """A sphere whose fit ends with no lit pixel at the light it found (eq. (2)'s start on a
+    thin crescent under a light near the horizon) is, when the photo has too few spheres
+    without it, fitted again started at the other spheres' light and kept when it passes
+    their tests; with enough spheres it is left out; the start itself changes nothing where
+    eq. (2)'s already converges; a poor fit (a shadow) is not fitted again."""
+    import ffls.lights.model as model
+
+    sc = Scene()
+    spheres = _true_spheres(sc)
+    params = LightsParams(calibrate=False)
+    pixels = spheres.pixels(footprint_from_name("box4"))
+    light = directional(70, 130)
+    d = np.asarray(light["direction"], float)
+    img = render(sc, light, ss=4)
+    sat = np.zeros(img.shape[:2], bool)
+    plain = estimate_light(img, sat, spheres, pixels, params)
+    assert plain.ok and plain.extra["spheres_used"] == 4
+    # Started 10° off, the footprint model's fit lands where eq. (2)'s start took it.
+    k = 1
+    values = luminance(pixels[k].read(img)).astype(np.float64)
+    up = spheres.stage.axes_camera[2]
+    own = model.fit_sphere_light(values, np.zeros(len(values), bool), pixels[k], up, params, k)
+    d_cam = np.asarray(own.direction)
+    off = normalize(d_cam + np.tan(np.radians(10.0)) * normalize(np.cross(d_cam, up)))
+    started = model.fit_sphere_light(values, np.zeros(len(values), bool), pixels[k], up,
+                                     params, k, start=off)
+    assert started.ok and angle_between_deg(started.direction, own.direction) < 0.01
+
+    real_fit = model.fit_sphere_light
+
+    def lost_unless_started(values, saturated, sp, up_camera, params=LightsParams(), index=0,
+                            *args, start=None, **kw):
+        fit = real_fit(values, saturated, sp, up_camera, params, index, *args, start=start,
+                       **kw)
+        if index == 2 and start is None:
+            # What the thin crescent's start gives: a light below the horizon, nothing lit.
+            fit.ok, fit.reason = False, "only 0 lit pixels (light nearly behind the sphere)"
+        return fit
+
+    monkeypatch.setattr(model, "fit_sphere_light", lost_unless_started)
+    enough = estimate_light(img, sat, spheres, pixels, params)
+    assert enough.ok and enough.extra["spheres_used"] == 3 and not enough.per_sphere[2]["used"]
+    all_four = replace(params, min_spheres=4)
+    e = estimate_light(img, sat, spheres, pixels, all_four)
+    assert e.ok and e.extra["spheres_used"] == 4 and e.per_sphere[2]["used"]
+    assert e.per_sphere[2]["disagreement_deg"] < 0.1
+    assert angle_between_deg(e.direction, d) < 0.05
+    assert angle_between_deg(e.direction, plain.direction) < 1e-3
+
+    def shadowed_unless_started(values, saturated, sp, up_camera, params=LightsParams(),
+                                index=0, *args, start=None, **kw):
+        fit = real_fit(values, saturated, sp, up_camera, params, index, *args, start=start,
+                       **kw)
+        if index == 2:
+            fit.ok, fit.reason = False, "poor fit (RMS 9.9 % of its scale: shadowed?)"
+        return fit
+
+    monkeypatch.setattr(model, "fit_sphere_light", shadowed_unless_started)
+    e = estimate_light(img, sat, spheres, pixels, all_four)
+    assert not e.ok and "sphere 2: poor fit" in e.reason

@@ -30,7 +30,9 @@ photo's light free (`refine_center`).
 Spheres whose fit is poor (a shadow of the object, an occlusion, saturation) or whose ray
 disagrees with the others are dropped; a photo with too few good spheres is rejected with the
 reason, as is a photo that cannot be read.  A sphere kept with a residual well above the
-others' in its photo weighs less in the joint fit (`ffls.lights.robust.sphere_weights`).
+others' in its photo weighs less in the joint fit (`ffls.lights.robust.sphere_weights`); one
+whose own fit led nowhere is fitted again from the others' light when the photo would
+otherwise have too few (`_started_again`).
 Everything here is a pure function of arrays except
 `prepare_spheres`, `estimate_photo_light` and `estimate_capture_lights`, which read photos
 through `ffls.imaging.linear.load_radiance` and keep caches.
@@ -135,6 +137,7 @@ def fit_sphere_light(
     center: NDArray | None = None,
     radius: float | None = None,
     bounce_shapes: BounceShapes | None = None,
+    start: NDArray | None = None,
 ) -> SphereFit:
     """Fit the light of one sphere: eq. (2), then the footprint model (module docstring).
 
@@ -147,6 +150,9 @@ def fit_sphere_light(
     bounce : float — the sphere's calibrated floor-bounce coefficient κ (kept fixed).
     center, radius : the sphere, camera frame — to leave its own shadow out of the bounce.
     bounce_shapes : BounceShapes, optional — the photo's bounce integrals, shared.
+    start : (3,) float, optional — a unit direction towards the light (camera frame) to start
+        the footprint model's fit from, instead of eq. (2)'s: the other spheres' light, for a
+        sphere whose own start led nowhere (`estimate_light`).
 
     Returns
     -------
@@ -175,6 +181,14 @@ def fit_sphere_light(
     if params.ambient:
         A = np.concatenate([A, np.ones((fit.lit_pixels, 1))], axis=1)
     sol, *_ = np.linalg.lstsq(A, y[lit], rcond=None)
+    if start is not None:
+        # The scale (and constant) under the given light, by linear least squares.
+        d = normalize(np.asarray(start, dtype=np.float64))
+        B = np.maximum(nbar[lit] @ d, 0.0)[:, None]
+        if params.ambient:
+            B = np.concatenate([B, np.ones((fit.lit_pixels, 1))], axis=1)
+        at, *_ = np.linalg.lstsq(B, y[lit], rcond=None)
+        sol = np.concatenate([max(float(at[0]), 1e-12) * d, at[1:]])
     g0 = sol[:3]
     if not np.linalg.norm(g0) > 0:
         fit.reason = "no shading gradient on the sphere"
@@ -404,6 +418,14 @@ def estimate_light(
         f.reason = (f"its light direction disagrees with the other spheres by {dis[worst]:.1f}° "
                     "(shadowed or occluded?)")
     idx = [f.index for f in fits if f.ok]
+    if idx and len(idx) < min_spheres and not any_glossy:
+        # Only to save the photo: a sphere whose own start led nowhere has a thin crescent,
+        # and fitted again it is the least sure of them (on the generalisation grid at 24
+        # photos, taken in every photo, it raised three rows' worst errors by 0.02–0.04°).
+        for k, dis in _started_again(fits, idx, values, sats, pixels, spheres, up, params,
+                                     kappa, shapes, limits, measured, rel).items():
+            disagreement[k] = dis
+        idx = [f.index for f in fits if f.ok]
     if len(idx) < min_spheres:
         problems = "; ".join(f"sphere {f.index}: {f.reason}" for f in fits if not f.ok)
         return _rejected(image, f"only {len(idx)} of {K} spheres usable (need {min_spheres}): "
@@ -499,6 +521,52 @@ def estimate_light(
     for i, wk in zip(idx, weight_k, strict=True):
         entry.per_sphere[i]["joint_weight"] = float(wk)
     return entry
+
+
+def _started_again(fits: list[SphereFit], idx: list[int], values, sats, pixels,
+                   spheres: SpheresResult, up: FloatArray, params: LightsParams,
+                   kappa: FloatArray, shapes: BounceShapes, limits: FloatArray,
+                   measured: Sequence[bool], rel: FloatArray) -> dict[int, float]:
+    """Fit again, started at the other spheres' light, each sphere whose own fit led nowhere
+    (no lit pixel left at the light it found, or no finite solution); keep the new fit when
+    it passes the tests the first ones passed: its residual (`rms_limits`) and its
+    agreement with the others.  `estimate_light` asks for it when the photo has too few
+    spheres without them.
+
+    Eq. (2)'s linear start reads every pixel above a share of the peak as lit; on a thin
+    crescent under a light near the horizon, the floor's light on the lower half and the
+    render's noise make that start point below the horizon, where the robust fit finds a
+    minimum with nothing lit (the generalisation grid's "3 spheres" stage, 24 photos: a
+    photo rejected with one sphere left, accepted 0.35° off with two).
+
+    Returns the spheres taken so, each with its angle from the others' light (degrees).
+    """
+    lost = [f for f in fits if f.kind == "matte" and not f.ok and f.reason is not None
+            and (f.reason.endswith("(light nearly behind the sphere)")
+                 or f.reason.startswith("the fit diverged"))]
+    taken: dict[int, float] = {}
+    if not lost:
+        return taken
+    D = np.array([fits[i].direction for i in idx])
+    consensus = mean_direction(D, np.array([fits[i].lit_pixels for i in idx], np.float64))
+    ref = float(np.median(rel[idx])) if len(idx) else 0.0
+    for f in lost:
+        k = f.index
+        sph = spheres.spheres[k]
+        again = fit_sphere_light(values[k], sats[k], pixels[k], up, params, k, kappa[k],
+                                 sph.center, sph.radius, bounce_shapes=shapes,
+                                 start=consensus)
+        if not again.ok:
+            continue
+        if again.relative_rms > limits[k] and (measured[k] or again.relative_rms > 3 * ref):
+            continue
+        dis = float(angle_between_deg(again.direction, consensus))
+        if dis > params.max_disagreement_deg:
+            continue
+        fits[k] = again
+        rel[k] = again.relative_rms
+        taken[k] = dis
+    return taken
 
 
 def _with_shadows(saturated: Sequence[NDArray], shadowed: Sequence[NDArray | None]

@@ -20,8 +20,9 @@ from dataclasses import asdict, dataclass
 # 9: a small glossy highlight centred by the microfacet lobe fitted to its pixels;
 # 10: glossy centres of a mixed set from the matte spheres' lights; 11: glossy photos' lights
 # from their highlights and their sharp shadow edges (`ffls.lights.penumbra`); 12: a glossy
-# highlight's error as 1/(r cos θ_v) (`ffls.lights.glossy.highlight_sigma`)
-LIGHTS_VERSION = 12
+# highlight's error as 1/(r cos θ_v) (`ffls.lights.glossy.highlight_sigma`); 13: a photo short
+# of spheres fits again, from the others' light, a sphere whose own start led nowhere
+LIGHTS_VERSION = 13
 
 
 @dataclass(frozen=True)
