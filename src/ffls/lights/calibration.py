@@ -14,7 +14,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from ffls.conventions import StageFrame, normalize, stage_frame_from_spheres, tangent_basis
+from ffls.conventions import StageFrame, normalize, tangent_basis
 from ffls.display import luminance
 from ffls.lights.bounce import (
     bounce_factor,
@@ -38,8 +38,7 @@ from ffls.lights.sphere_pixels import SpherePixels
 from ffls.lights.spheres import (
     Sphere,
     SpheresResult,
-    frame_centers,
-    frame_weights,
+    stage_frame_of,
 )
 from ffls.progress import ProgressCallback
 
@@ -533,9 +532,8 @@ def calibrated_stage(spheres: Sequence[Sphere], relative_rms: Sequence[float | N
     moved it by millimetres, and the hand-held directions by 0.15°), unless ``[stage]`` gives
     `origin` or `up` (camera frame)."""
     centers = np.array([x.center for x in spheres])
-    return stage_frame_from_spheres(frame_centers(spheres, relative_rms),
-                                    centers.mean(axis=0) if origin is None else origin, up,
-                                    frame_weights(spheres, relative_rms))
+    return stage_frame_of(spheres, centers.mean(axis=0) if origin is None else origin, up,
+                          relative_rms)
 
 
 def light_towards(entry, center: NDArray) -> NDArray | None:

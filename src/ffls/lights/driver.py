@@ -449,9 +449,9 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
     The lights come from the spheres (no floor bounce yet: its normal is what is sought); the
     floor's pixels are the ring around each sphere.  Recorded in ``calibration["floor"]``.
     """
-    from ffls.conventions import pixels_to_rays, stage_frame_from_spheres
+    from ffls.conventions import pixels_to_rays
     from ffls.lights.floor import consensus_normal, floor_lights, floor_points, pixel_normals
-    from ffls.lights.spheres import frame_centers, frame_weights
+    from ffls.lights.spheres import stage_frame_of
 
     pixels = fit_pixels(spheres, params)
     rows, cols = ring_pixels([s.circle_px for s in spheres.spheres], spheres.shape)
@@ -504,9 +504,8 @@ def with_floor_normal(spheres: SpheresResult, photos, params: LightsParams,
         if floor is None:
             return spheres
         normal = floor.normal
-    stage = stage_frame_from_spheres(frame_centers(spheres.spheres),
-                                     centre if origin is None else origin, floor.normal,
-                                     frame_weights(spheres.spheres))
+    stage = stage_frame_of(spheres.spheres, centre if origin is None else origin,
+                           floor.normal)
     out = replace(spheres, stage=stage, up_known=True)
     out.calibration = {**(spheres.calibration or {}), "floor": {
         "normal_camera": [float(v) for v in floor.normal], "support": floor.support,

@@ -21,8 +21,8 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.conventions import normalize, stage_frame_from_spheres
-from ffls.lights.spheres import SpheresResult, frame_centers, frame_weights, plane_defined
+from ffls.conventions import normalize
+from ffls.lights.spheres import SpheresResult, plane_defined, stage_frame_of
 
 FloatArray = NDArray[np.float64]
 
@@ -205,9 +205,8 @@ def assemble_spheres(cands: list[dict], shape, K, dist, hinted: bool, stage_orig
         r["sphere"] = i
     spheres = [r["sphere_fit"] for r in kept]
     centers = np.array([s.center for s in spheres])
-    stage = stage_frame_from_spheres(frame_centers(spheres),
-                                     centers.mean(axis=0) if stage_origin is None
-                                     else stage_origin, stage_up, frame_weights(spheres))
+    stage = stage_frame_of(spheres, centers.mean(axis=0) if stage_origin is None
+                           else stage_origin, stage_up)
     return SpheresResult(spheres, stage, tuple(shape), K, dist, hinted=hinted,
                          percentile=percentile,
                          up_known=stage_up is not None or plane_defined(centers),

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from ffls.conventions import StageFrame, pixels_to_rays
+from ffls.conventions import StageFrame, pixels_to_rays, stage_frame_from_spheres
 
 # The footprints, silhouettes and pixel sets have rooms of their own; their public names stay
 # importable from here (`ffls.lights.spheres.Footprint` …) for callers of the old home.
@@ -307,9 +307,22 @@ def frame_weights(spheres: Sequence[Sphere],
     knows least (a 5 px sphere's by a factor of ten), and an unweighted plane lets the
     worst-measured sphere tilt it: on issue 10's stage B (seed 3, 24 photos) a far 5 px
     sphere 12.5 mm too deep tilted five centres' plane by 0.42°."""
-    var = frame_centers_and_variances(spheres, relative_rms)[1]
-    w = 1.0 / var
+    return _inverse_variances(frame_centers_and_variances(spheres, relative_rms)[1])
+
+
+def _inverse_variances(variance: FloatArray) -> FloatArray:
+    w = 1.0 / np.asarray(variance, dtype=np.float64)
     return w / w.max()
+
+
+def stage_frame_of(spheres: Sequence[Sphere], origin: ArrayLike,
+                   up: ArrayLike | None = None,
+                   relative_rms: Sequence[float | None] | None = None) -> StageFrame:
+    """The stage frame of `spheres`: the plane of `frame_centers`, each centre weighed as
+    `frame_weights` says, about the scene centre `origin` (camera frame); `up` as
+    `conventions.stage_frame_from_spheres` takes it."""
+    centers, variance = frame_centers_and_variances(spheres, relative_rms)
+    return stage_frame_from_spheres(centers, origin, up, _inverse_variances(variance))
 
 
 def frame_centers_and_variances(spheres: Sequence[Sphere],
