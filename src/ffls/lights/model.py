@@ -381,10 +381,7 @@ def estimate_light(
         if not f.ok:
             continue
         others = rel[[i for i in range(K) if ok[i] and i != f.index]]
-        # The fixed share also asks for three times the other spheres' RMS in this photo; a
-        # threshold measured on this sphere over the capture already knows its usual residual.
-        ref = 0.0 if measured[f.index] or not len(others) else float(np.median(others))
-        if f.relative_rms > limits[f.index] and f.relative_rms > 3 * ref:
+        if _poor_fit(f.relative_rms, limits[f.index], measured[f.index], others):
             f.ok = False
             f.reason = (f"poor fit (RMS {100 * f.relative_rms:.1f} % of its scale, above the "
                         f"{100 * limits[f.index]:.1f} % this sphere reaches in this capture: "
@@ -549,7 +546,6 @@ def _started_again(fits: list[SphereFit], idx: list[int], values, sats, pixels,
         return taken
     D = np.array([fits[i].direction for i in idx])
     consensus = mean_direction(D, np.array([fits[i].lit_pixels for i in idx], np.float64))
-    ref = float(np.median(rel[idx])) if len(idx) else 0.0
     for f in lost:
         k = f.index
         sph = spheres.spheres[k]
@@ -558,7 +554,7 @@ def _started_again(fits: list[SphereFit], idx: list[int], values, sats, pixels,
                                  start=consensus)
         if not again.ok:
             continue
-        if again.relative_rms > limits[k] and (measured[k] or again.relative_rms > 3 * ref):
+        if _poor_fit(again.relative_rms, limits[k], measured[k], rel[idx]):
             continue
         dis = float(angle_between_deg(again.direction, consensus))
         if dis > params.max_disagreement_deg:
@@ -567,6 +563,15 @@ def _started_again(fits: list[SphereFit], idx: list[int], values, sats, pixels,
         rel[k] = again.relative_rms
         taken[k] = dis
     return taken
+
+
+def _poor_fit(relative_rms: float, limit: float, measured: bool, others: NDArray) -> bool:
+    """Whether a sphere's fit is poor: its RMS above its limit (`rms_limits`) and, when that
+    limit is the fixed share, also above three times the other spheres' median RMS in the
+    photo (`others`); a threshold measured on this sphere over the capture already knows
+    its usual residual."""
+    ref = 0.0 if measured or not len(others) else float(np.median(others))
+    return relative_rms > limit and relative_rms > 3 * ref
 
 
 def _with_shadows(saturated: Sequence[NDArray], shadowed: Sequence[NDArray | None]
