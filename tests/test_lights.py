@@ -598,6 +598,7 @@ def test_a_sphere_whose_own_start_led_nowhere_is_fitted_again_from_the_others_li
         if index == 2 and start is None:
             # What the thin crescent's start gives: a light below the horizon, nothing lit.
             fit.ok, fit.reason = False, "only 0 lit pixels (light nearly behind the sphere)"
+            fit.led_nowhere = True
         return fit
 
     monkeypatch.setattr(model, "fit_sphere_light", lost_unless_started)

@@ -105,6 +105,8 @@ class SphereFit:
     kind : ``"matte"`` or ``"glossy"``; origin : (3,) or None — where the ray towards the light
         starts (a glossy sphere's highlight point; None: the sphere centre).
     highlight_px : (2,) or None — a glossy sphere's highlight centre (u, v).
+    led_nowhere : bool — the fit diverged, or ended at a light that leaves nothing lit: its
+        start, not the sphere, is in doubt (`estimate_light` may start it again).
     """
 
     index: int
@@ -124,6 +126,7 @@ class SphereFit:
     kind: str = "matte"
     origin: FloatArray | None = None
     highlight_px: FloatArray | None = None
+    led_nowhere: bool = False
 
 
 def fit_sphere_light(
@@ -246,6 +249,7 @@ def fit_sphere_light(
                             half_cos)
     if x is None:
         fit.reason = "the fit diverged (no finite solution)"
+        fit.led_nowhere = True
         return fit
     g = x[:3]
     s = float(np.linalg.norm(g))
@@ -271,6 +275,7 @@ def fit_sphere_light(
     fit.lit_pixels = lit_now
     if lit_now < params.min_lit_pixels:
         fit.reason = f"only {lit_now} lit pixels (light nearly behind the sphere)"
+        fit.led_nowhere = True
         return fit
     fit.ok = True
     return fit
@@ -538,9 +543,7 @@ def _started_again(fits: list[SphereFit], idx: list[int], values, sats, pixels,
 
     Returns the spheres taken so, each with its angle from the others' light (degrees).
     """
-    lost = [f for f in fits if f.kind == "matte" and not f.ok and f.reason is not None
-            and (f.reason.endswith("(light nearly behind the sphere)")
-                 or f.reason.startswith("the fit diverged"))]
+    lost = [f for f in fits if f.kind == "matte" and not f.ok and f.led_nowhere]
     taken: dict[int, float] = {}
     if not lost:
         return taken

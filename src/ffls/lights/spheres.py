@@ -354,8 +354,6 @@ def frame_centers_and_variances(spheres: Sequence[Sphere],
     weights, which differ from sphere to sphere, do not tilt the plane by the offset between
     the kinds.  The light fits keep the calibrated centres.
 
-    Parameters
-    ----------
     A sphere whose centre the calibration did not refine (``silhouette_center`` None: the
     shading's refinement failed, or none was run) has eq. (1)'s depth, with the silhouette's
     error — not the share of its radius a calibrated centre is given.
